@@ -8,7 +8,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
-from quadrig_mj.analytic import LumpedParams
+from quadrig_mj.plant.analytic import LumpedParams
 from quadrig_mj.errors import QuadrigError
 
 from .base import Command, Controller

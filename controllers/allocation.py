@@ -1,14 +1,14 @@
 """Control allocation (eq. 2.10 with the weight as fourth row): frame torques -> rotor speeds.
 
 The map from rotor thrusts F = (F1..F4) [N] to ``(tau_x, tau_y, tau_z, sum F)`` is linear,
-``v = A F``; with the corrected conventions (``quadrig_mj.analytic.CORRECTED``)
+``v = A F``; with the corrected conventions (``quadrig_mj.plant.analytic.CORRECTED``)
 
 .. math::
 
     \\tau_x = l (F_4 - F_2), \\quad \\tau_y = l (F_3 - F_1), \\quad
     \\tau_z = -\\frac{d}{b} (F_2 + F_4 - F_1 - F_3), \\quad \\textstyle\\sum F = m g .
 
-``A`` is built column by column from :func:`quadrig_mj.analytic.seed_torques` (one unit
+``A`` is built column by column from :func:`quadrig_mj.plant.analytic.seed_torques` (one unit
 thrust per rotor), so allocation and plant model share one source. It is square and
 invertible (det = 16 l^2 d/b), so the seed's "pseudo-inversion" is an exact inverse. In the
 seed's variables (eq. 2.10): ``U1 = tau_x / l``, ``U2 = tau_y / l`` and
@@ -37,7 +37,7 @@ from typing import Any
 
 import numpy as np
 
-from quadrig_mj.analytic import LumpedParams, seed_torques
+from quadrig_mj.plant.analytic import LumpedParams, seed_torques
 
 from .base import Command, Controller
 

@@ -14,7 +14,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from quadrig_mj.analytic import LumpedParams
+from quadrig_mj.plant.analytic import LumpedParams
 from quadrig_mj.errors import QuadrigError
 
 

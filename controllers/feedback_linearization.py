@@ -12,7 +12,7 @@ coupling (e.g. ``theta_dot psi_dot (Iy - Iz) / Ix``) and the gyroscopic terms wi
 
 so that, on that model and without saturation, every axis follows the designed linear
 error dynamics ``q_ddot + kd q_dot + kp q = 0`` (natural frequency sqrt(kp), damping
-kd / (2 sqrt(kp))). ``a`` is taken from :func:`quadrig_mj.analytic.seed_accel` minus the
+kd / (2 sqrt(kp))). ``a`` is taken from :func:`quadrig_mj.plant.analytic.seed_accel` minus the
 rotor torques, so the cancelled terms are exactly the model's.
 
 Mapping to the seed's printed equations: ``U1 = tau_x / l`` is eq. 2.7 and
@@ -41,7 +41,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from quadrig_mj.analytic import LumpedParams, seed_accel, seed_torques
+from quadrig_mj.plant.analytic import LumpedParams, seed_accel, seed_torques
 
 from ._config import checked
 from .allocation import TorqueController

@@ -1,7 +1,7 @@
 """LQR with gain scheduling (seed section 2.4.2): re-linearize and re-solve the CARE every step.
 
 Each control step linearizes the seed's model about the current state and the *measured*
-rotor speeds (eqs. 2.5-2.6 of :func:`quadrig_mj.analytic.seed_linearization`, corrected
+rotor speeds (eqs. 2.5-2.6 of :func:`quadrig_mj.plant.analytic.seed_linearization`, corrected
 conventions, evaluated fast by :class:`AffineLinearization`) and solves the Riccati equation of that ``(A(t), B(t))`` with the weights of
 :class:`~quadrig_controllers.lqr.LQRController`. The control law is the seed's
 ``u = -K(t) x`` with ``u = Delta Omega`` about the hover speed ``Omega_ss`` (not about the
@@ -41,7 +41,7 @@ import numpy as np
 import scipy.linalg
 from scipy.linalg import lapack
 
-from quadrig_mj.analytic import LumpedParams, seed_linearization
+from quadrig_mj.plant.analytic import LumpedParams, seed_linearization
 from quadrig_mj.errors import QuadrigError
 
 from .base import Command
@@ -52,7 +52,7 @@ NO_FALLBACK, CARE_FALLBACK, KEPT_PREVIOUS = 0, 1, 2
 
 
 class AffineLinearization:
-    """:func:`~quadrig_mj.analytic.seed_linearization` evaluated as one matrix product.
+    """:func:`~quadrig_mj.plant.analytic.seed_linearization` evaluated as one matrix product.
 
     Eqs. 2.5-2.6 are affine in ``z = (phi_dot, theta_dot, psi_dot, Omega_1..Omega_4)`` (and
     independent of the angles), so ``[A | B] = C_0 + sum_j z_j C_j``. The ``C_j`` are sampled

@@ -1,6 +1,6 @@
 """LQR on the hover linearization (seed eq. 2.4, corrected).
 
-The plant model is ``x_dot = A x + B u`` from :func:`quadrig_mj.analytic.hover_linearization`,
+The plant model is ``x_dot = A x + B u`` from :func:`quadrig_mj.plant.analytic.hover_linearization`,
 with ``x = (phi, theta, psi, phi_dot, theta_dot, psi_dot)`` [rad, rad/s] and
 ``u = Delta Omega = Omega - Omega_ss`` [rad/s] (deviation of each rotor speed from hover).
 The control law is ``u = -K x`` with ``K = R^-1 B^T P`` and ``P`` the stabilizing solution of
@@ -27,7 +27,7 @@ from typing import Any, ClassVar
 import numpy as np
 import scipy.linalg
 
-from quadrig_mj.analytic import LumpedParams, hover_linearization
+from quadrig_mj.plant.analytic import LumpedParams, hover_linearization
 from quadrig_mj.errors import QuadrigError
 
 from ._config import checked

@@ -40,7 +40,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from quadrig_mj.analytic import LumpedParams
+from quadrig_mj.plant.analytic import LumpedParams
 
 from ._config import checked
 from .allocation import TorqueController

@@ -21,9 +21,9 @@ try:
 except PackageNotFoundError:  # running from a source tree without installing
     __version__ = "0.0.0+source"
 
-from .errors import QuadrigError  # noqa: E402
-from .model import Perturbation, Rig, RigParams, load_rig  # noqa: E402
-from . import api  # noqa: E402  (scripted runs: load_scenario, make_controller, run)
+from quadrig_mj.errors import QuadrigError  # noqa: E402
+from quadrig_mj.plant.model import Perturbation, Rig, RigParams, load_rig  # noqa: E402
+from quadrig_mj import api  # noqa: E402  (scripted runs: load_scenario, make_controller, run)
 
 __all__ = ["QuadrigError", "Perturbation", "Rig", "RigParams", "api", "load_rig",
            "__version__"]

@@ -7,7 +7,7 @@ Example::
     spec = api.load_scenario("nominal", initial_angles_rad=(0.2, 0.0, 0.0), duration_s=5.0)
     out = api.run(spec, "lqr")               # tuned gains from controllers/tuned.toml
     out.t, out.angles, out.omega_cmd         # numpy arrays [s], [rad], [rad/s]
-    out.metrics.itse                         # [rad^2 s^2], see quadrig_mj.metrics
+    out.metrics.itse                         # [rad^2 s^2], see quadrig_mj.sim.metrics
 
 Every function raises :class:`quadrig_mj.QuadrigError` (one line) on bad input.
 """
@@ -21,10 +21,10 @@ from typing import Any
 
 import numpy as np
 
-from .errors import QuadrigError
-from .metrics import Metrics, compute
-from .scenarios import ScenarioSpec, controllers_model, load_scenario as _load
-from .sim import Observer, Result, simulate
+from quadrig_mj.errors import QuadrigError
+from quadrig_mj.sim.metrics import Metrics, compute
+from quadrig_mj.sim.scenarios import ScenarioSpec, controllers_model, load_scenario as _load
+from quadrig_mj.sim.loop import Observer, Result, simulate
 
 #: Where a controller's parameters come from before ``config`` overrides them.
 GAINS = ("tuned", "defaults")
@@ -49,7 +49,7 @@ def controller_config(name: str, spec: ScenarioSpec | None = None,
     tuned values (``gains="tuned"``, from ``controllers/tuned.toml`` when it has an entry),
     the scenario file's ``[controller.config]`` (if the file names this controller), then
     ``config``. Returns only the overrides of the defaults."""
-    from .tuning import tuned_params
+    from quadrig_mj.studies.tuning import tuned_params
 
     if gains not in GAINS:
         raise QuadrigError(f"gains = {gains!r} must be one of {', '.join(GAINS)}")

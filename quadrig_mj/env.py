@@ -2,13 +2,13 @@
 
 * Physics: :class:`RigPhysics`, a ``dm_control.mujoco.Physics`` on the compiled rig model
   whose ``step`` writes the rotor model's aerodynamic ctrl ``Omega^2`` (the propellers'
-  actual speeds) before *every* physics step, exactly as :class:`quadrig_mj.rotor.RotorDrive`
+  actual speeds) before *every* physics step, exactly as :class:`quadrig_mj.plant.rotor.RotorDrive`
   does in the simulation loop; so the control timestep may span many physics steps.
 * Actions: rotor-speed commands Omega_1..Omega_4 [rad/s], bounded by the motors'
   ctrlrange; out-of-range actions are clipped, then pass through the board's command
-  resolution and delay (:class:`quadrig_mj.hardware.Actuators`) and are held (zero-order
+  resolution and delay (:class:`quadrig_mj.sim.hardware.Actuators`) and are held (zero-order
   hold) over the control timestep.
-* Observations: what the rig's sensors give (:class:`quadrig_mj.hardware.Sensors`):
+* Observations: what the rig's sensors give (:class:`quadrig_mj.sim.hardware.Sensors`):
   ``angles`` (encoder readings of phi, theta, psi [rad]), ``rates`` (their estimates
   [rad/s]) and ``rotor_speeds`` (what the board knows of them [rad/s]); by default the
   HEDS-5700/DS1104 models of the ``realistic`` scenario (its ``[hardware]`` table), with
@@ -36,9 +36,9 @@ from dm_control.rl import control  # noqa: E402
 from dm_control.suite import base  # noqa: E402
 from dm_env import specs  # noqa: E402
 
-from .errors import QuadrigError  # noqa: E402
-from .hardware import Actuators, HardwareConfig, Sensors  # noqa: E402
-from .model import ANGLE_JOINTS, Rig  # noqa: E402
+from quadrig_mj.errors import QuadrigError  # noqa: E402
+from quadrig_mj.sim.hardware import Actuators, HardwareConfig, Sensors  # noqa: E402
+from quadrig_mj.plant.model import ANGLE_JOINTS, Rig  # noqa: E402
 
 
 class RigPhysics(dm_mujoco.Physics):
@@ -189,7 +189,7 @@ def make_env(scenario: str | os.PathLike[str] = "realistic", *, seed: int | None
     time_limit_s:
         Episode length [s].
     """
-    from .scenarios import load_scenario
+    from quadrig_mj.sim.scenarios import load_scenario
 
     for name, v in (("control_timestep_s", control_timestep_s), ("time_limit_s", time_limit_s)):
         if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):

@@ -39,10 +39,10 @@ from scipy.integrate import solve_ivp
 
 import quadrig_controllers as qc
 from quadrig_controllers.lqr import LQRController
-from quadrig_mj import sweep
-from quadrig_mj.analytic import ExactModel, seed_rhs
-from quadrig_mj.model import load_rig
-from quadrig_mj.sim import Scenario, simulate
+from quadrig_mj.studies import sweep
+from quadrig_mj.plant.analytic import ExactModel, seed_rhs
+from quadrig_mj.plant.model import load_rig
+from quadrig_mj.sim.loop import Scenario, simulate
 
 GOALS = {"closed_loop_vs_bare": ("<=", 1.5), "sweep_vs_engine_limit": (">=", 0.6),
          "parallel_efficiency": (">=", 0.8), "speedup_vs_solve_ivp": (">=", 10.0)}

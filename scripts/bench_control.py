@@ -1,7 +1,7 @@
 """Per-control-step cost of fixed LQR, warm-started gain scheduling and a full CARE per step.
 
 All three run the same closed-loop scenario (``Scenario()``: the seed's initial state on
-the MuJoCo rig) through :func:`quadrig_mj.sim.simulate`; only the time spent inside
+the MuJoCo rig) through :func:`quadrig_mj.sim.loop.simulate`; only the time spent inside
 ``controller.update`` is counted. The full-solve baseline is the gain-scheduled controller
 with ``force_full_solve`` (``scipy.linalg.solve_continuous_are`` every step), so both
 variants share the linearization and the control law. Also times the two ways of solving
@@ -31,10 +31,10 @@ import scipy.linalg  # noqa: E402
 
 from quadrig_controllers import make
 from quadrig_controllers.gain_scheduled import solve_lyapunov_sym
-from quadrig_mj.analytic import LumpedParams, seed_linearization
+from quadrig_mj.plant.analytic import LumpedParams, seed_linearization
 from quadrig_mj.errors import QuadrigError
-from quadrig_mj.model import load_rig
-from quadrig_mj.sim import Scenario, simulate
+from quadrig_mj.plant.model import load_rig
+from quadrig_mj.sim.loop import Scenario, simulate
 
 SPEEDUP_TARGET = 15.0
 ITSE_TOLERANCE = 1e-3

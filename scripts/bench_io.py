@@ -30,10 +30,10 @@ import quadrig_mj  # noqa: F401  (sets MUJOCO_GL=egl before mujoco is imported)
 import mujoco
 
 from quadrig_mj import api
-from quadrig_mj.record import Recorder
-from quadrig_mj.recording_reader import load_recording
-from quadrig_mj.render import VideoOptions, build_scene, frame_indices, write_video
-from quadrig_mj.sim import simulate
+from quadrig_mj.recording.record import Recorder
+from quadrig_mj.recording.reader import load_recording
+from quadrig_mj.recording.render import VideoOptions, build_scene, frame_indices, write_video
+from quadrig_mj.sim.loop import simulate
 
 
 class Clock:

@@ -25,8 +25,8 @@ import mujoco
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from quadrig_mj.model import load_rig  # noqa: E402
-from quadrig_mj.rotor import RotorDrive  # noqa: E402
+from quadrig_mj.plant.model import load_rig  # noqa: E402
+from quadrig_mj.plant.rotor import RotorDrive  # noqa: E402
 
 TARGET_RATIO = 1.30
 

@@ -30,8 +30,8 @@ from scipy.stats import qmc
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from quadrig_mj.analytic import ExactModel, LumpedParams, seed_accel  # noqa: E402
-from quadrig_mj.model import load_rig  # noqa: E402
+from quadrig_mj.plant.analytic import ExactModel, LumpedParams, seed_accel  # noqa: E402
+from quadrig_mj.plant.model import load_rig  # noqa: E402
 
 #: Rotor-speed deviation from hover [rad/s]: torques about x, y (and a little about z).
 DELTA_OMEGA = np.array([-10.0, -5.0, 10.0, 5.0])

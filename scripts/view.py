@@ -33,8 +33,8 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from quadrig_mj.errors import QuadrigError  # noqa: E402
-from quadrig_mj.model import SPIN, load_rig  # noqa: E402
-from quadrig_mj.rotor import RotorDrive  # noqa: E402
+from quadrig_mj.plant.model import SPIN, load_rig  # noqa: E402
+from quadrig_mj.plant.rotor import RotorDrive  # noqa: E402
 
 DEFAULT_SCENE = ROOT / "models" / "scene.xml"
 

@@ -6,8 +6,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from quadrig_mj.model import Rig, load_rig
-from quadrig_mj.rotor import RotorDrive
+from quadrig_mj.plant.model import Rig, load_rig
+from quadrig_mj.plant.rotor import RotorDrive
 
 
 @pytest.fixture(scope="session")

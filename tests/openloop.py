@@ -16,8 +16,8 @@ import numpy as np
 import pytest
 
 from quadrig_controllers.base import Command, Controller
-from quadrig_mj.analytic import LumpedParams
-from quadrig_mj.model import Rig
+from quadrig_mj.plant.analytic import LumpedParams
+from quadrig_mj.plant.model import Rig
 
 
 class OpenLoop(Controller):

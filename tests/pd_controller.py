@@ -60,8 +60,8 @@ class Progress:
 
 
 def make(duration_s: float, angles: tuple[float, float, float] = (0.5, 0.3, -0.2)):
-    from quadrig_mj.analytic import LumpedParams
-    from quadrig_mj.sim import Scenario
+    from quadrig_mj.plant.analytic import LumpedParams
+    from quadrig_mj.sim.loop import Scenario
 
     sc = Scenario(name="test", initial_angles_rad=angles, duration_s=duration_s)
     rig = sc.build_rig()
@@ -69,8 +69,8 @@ def make(duration_s: float, angles: tuple[float, float, float] = (0.5, 0.3, -0.2
 
 
 def main(argv: list[str]) -> int:
-    from quadrig_mj.record import Recorder
-    from quadrig_mj.sim import simulate
+    from quadrig_mj.recording.record import Recorder
+    from quadrig_mj.sim.loop import simulate
 
     out, duration = argv[0], float(argv[1])
     flush = float(argv[argv.index("--flush") + 1]) if "--flush" in argv else 1.0

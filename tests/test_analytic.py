@@ -19,9 +19,9 @@ import numpy as np
 import pytest
 from scipy.stats import qmc
 
-from quadrig_mj import analytic as an
-from quadrig_mj.model import SPIN
-from quadrig_mj.rotor import RotorDrive
+from quadrig_mj.plant import analytic as an
+from quadrig_mj.plant.model import SPIN
+from quadrig_mj.plant.rotor import RotorDrive
 
 SEED_ORDER = [1, 2, 0]  # ExactModel / MuJoCo order (psi, phi, theta) -> (phi, theta, psi)
 

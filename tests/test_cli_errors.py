@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from quadrig_mj.model import DEFAULT_MODEL
+from quadrig_mj.plant.model import DEFAULT_MODEL
 
 QUADRIG = Path(sys.executable).with_name("quadrig")
 RIG = DEFAULT_MODEL.read_text()

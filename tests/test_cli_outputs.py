@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from quadrig_mj.cli import main
+from quadrig_mj.cli.main import main
 
 # Root may write almost anywhere, but not into /proc: a portable unwritable location here.
 UNWRITABLE = "/proc/quadrig-no-such-dir"

@@ -17,10 +17,10 @@ import numpy as np
 import pytest
 from pd_controller import make
 
-from quadrig_mj.cli import main
-from quadrig_mj.record import Recorder
-from quadrig_mj.recording_reader import load_recording
-from quadrig_mj.sim import simulate
+from quadrig_mj.cli.main import main
+from quadrig_mj.recording.record import Recorder
+from quadrig_mj.recording.reader import load_recording
+from quadrig_mj.sim.loop import simulate
 
 HERE = Path(__file__).resolve().parent
 
@@ -218,8 +218,8 @@ def test_compare_mapper_records_each_job(tmp_path):
     """``compare --out DIR`` records every run of the comparison into DIR."""
     import argparse
 
-    from quadrig_mj.record_cli import recording_mapper
-    from quadrig_mj.report import Job
+    from quadrig_mj.cli.recording import recording_mapper
+    from quadrig_mj.report.reproduction import Job
 
     args = argparse.Namespace(out=str(tmp_path / "cmp"), no_record=False, force=False,
                               video=None, fps=30.0, size="640x360", camera="both",
@@ -236,8 +236,8 @@ def test_compare_checks_every_output_before_running(tmp_path):
     import argparse
 
     from quadrig_mj.errors import QuadrigError
-    from quadrig_mj.record_cli import recording_mapper
-    from quadrig_mj.report import Job
+    from quadrig_mj.cli.recording import recording_mapper
+    from quadrig_mj.report.reproduction import Job
 
     (tmp_path / "cmp").mkdir()
     (tmp_path / "cmp" / "uncertain_lqr.mcap").write_bytes(b"old")

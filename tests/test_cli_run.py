@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from quadrig_mj import api
-from quadrig_mj.cli import main
+from quadrig_mj.cli.main import main
 
 SCENARIO = """\
 duration_s = 1.0
@@ -103,7 +103,7 @@ def test_bad_options_one_line_exit_2(capsys: pytest.CaptureFixture[str], args: l
 def test_process_exit_code_is_2(tmp_path: Path) -> None:
     p = tmp_path / "bad.toml"
     p.write_text(SCENARIO.replace("duration_s = 1.0", "duration_s = -2.0"))
-    r = subprocess.run([sys.executable, "-m", "quadrig_mj.cli", "run", "--controller", "lqr",
+    r = subprocess.run([sys.executable, "-m", "quadrig_mj.cli.main", "run", "--controller", "lqr",
                         "--scenario", str(p)], capture_output=True, text=True, timeout=120)
     assert r.returncode == 2
     assert r.stdout == ""

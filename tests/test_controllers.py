@@ -19,11 +19,11 @@ from quadrig_controllers.base import Command, Controller
 from quadrig_controllers.gain_scheduled import (CARE_FALLBACK, NO_FALLBACK,
                                                 AffineLinearization, solve_lyapunov_sym)
 from quadrig_controllers.sliding_mode import SlidingModeController
-from quadrig_mj.analytic import (LumpedParams, hover_linearization, seed_linearization,
+from quadrig_mj.plant.analytic import (LumpedParams, hover_linearization, seed_linearization,
                                  seed_rhs, seed_torques)
 from quadrig_mj.errors import QuadrigError
-from quadrig_mj.model import load_rig
-from quadrig_mj.sim import OK, Scenario, simulate
+from quadrig_mj.plant.model import load_rig
+from quadrig_mj.sim.loop import OK, Scenario, simulate
 
 
 @pytest.fixture(scope="module")

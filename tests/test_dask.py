@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from quadrig_mj import sweep
+from quadrig_mj.studies import sweep
 
 from test_sweep import SHORT, factory
 

@@ -9,8 +9,8 @@ import pytest
 
 from quadrig_mj.env import make_env
 from quadrig_mj.errors import QuadrigError
-from quadrig_mj.model import load_rig
-from quadrig_mj.rotor import RotorDrive
+from quadrig_mj.plant.model import load_rig
+from quadrig_mj.plant.rotor import RotorDrive
 
 
 def _episode(seed: int, policy_seed: int):

@@ -6,7 +6,7 @@ import json
 import subprocess
 import sys
 
-from quadrig_mj.model import ROOT
+from quadrig_mj.plant.model import ROOT
 
 
 def test_example_study_itse_scales_with_tilt_squared() -> None:

@@ -1,4 +1,4 @@
-"""Faults (quadrig_mj.faults) and the exit statuses of runs that end early (quadrig_mj.sim)."""
+"""Faults (quadrig_mj.sim.faults) and the exit statuses of runs that end early (quadrig_mj.sim.loop)."""
 
 from __future__ import annotations
 
@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 from quadrig_mj.errors import QuadrigError
-from quadrig_mj.faults import (Recovery, RotorFault, SensorDropout, TorqueDisturbance,
+from quadrig_mj.sim.faults import (Recovery, RotorFault, SensorDropout, TorqueDisturbance,
                                fault_from_dict)
-from quadrig_mj.hardware import HardwareConfig
-from quadrig_mj.sim import Scenario, simulate
+from quadrig_mj.sim.hardware import HardwareConfig
+from quadrig_mj.sim.loop import Scenario, simulate
 
 from openloop import OpenLoop, lumped  # noqa: F401 (fixture)
 
@@ -188,7 +188,7 @@ def test_fault_after_the_run_is_an_error():
 # ------------------------------------------------------------- scenario files, MCAP
 
 def test_fault_scenarios_extend_realistic():
-    from quadrig_mj.scenarios import FAULTS, PAPER, load_scenario
+    from quadrig_mj.sim.scenarios import FAULTS, PAPER, load_scenario
 
     real = load_scenario("realistic").scenario
     for name in PAPER:
@@ -206,7 +206,7 @@ def test_fault_scenarios_extend_realistic():
 
 
 def test_extends_errors(tmp_path):
-    from quadrig_mj.scenarios import load_file
+    from quadrig_mj.sim.scenarios import load_file
 
     a, b = tmp_path / "a.toml", tmp_path / "b.toml"
     a.write_text('extends = "b.toml"\n')
@@ -230,8 +230,8 @@ def test_extends_errors(tmp_path):
 
 @pytest.mark.parametrize("kind", ["limit-hit", "saturated", "diverged"])
 def test_status_and_everything_before_it_are_in_the_mcap(lumped, tmp_path, kind):
-    from quadrig_mj.record import Recorder
-    from quadrig_mj.recording_reader import load_recording
+    from quadrig_mj.recording.record import Recorder
+    from quadrig_mj.recording.reader import load_recording
 
     w = np.array([1e3, 0.0, 1e3, 0.0])
     sc, ctl = {
@@ -254,8 +254,8 @@ def test_status_and_everything_before_it_are_in_the_mcap(lumped, tmp_path, kind)
 
 
 def test_recorded_thrust_follows_a_rotor_fault(lumped, rig, tmp_path):
-    from quadrig_mj.record import Recorder
-    from quadrig_mj.recording_reader import load_recording
+    from quadrig_mj.recording.record import Recorder
+    from quadrig_mj.recording.reader import load_recording
 
     sc = Scenario(duration_s=0.05, initial_angles_rad=(0, 0, 0),
                   faults=(RotorFault(rotor=3, time_s=0.02, thrust_loss=0.25),))

@@ -23,11 +23,11 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from quadrig_mj.cli import main
+from quadrig_mj.cli.main import main
 from quadrig_mj.errors import QuadrigError
-from quadrig_mj.record import Recorder
-from quadrig_mj.recording_reader import inspect_recording, load_recording, recover
-from quadrig_mj.sim import simulate
+from quadrig_mj.recording.record import Recorder
+from quadrig_mj.recording.reader import inspect_recording, load_recording, recover
+from quadrig_mj.sim.loop import simulate
 
 from pd_controller import make
 
@@ -189,7 +189,7 @@ def test_real_processes_on_broken_files(mcap_bytes, tmp_path):
         src, dst = tmp_path / f"{name}.mcap", tmp_path / f"{name}-fixed.mcap"
         src.write_bytes(data)
         for argv in (["recover", str(src), "-o", str(dst)], ["info", str(src)]):
-            p = subprocess.run([sys.executable, "-m", "quadrig_mj.cli", *argv],
+            p = subprocess.run([sys.executable, "-m", "quadrig_mj.cli.main", *argv],
                                capture_output=True, text=True, timeout=120, env=env)
             assert_clean_error(p.returncode, p.stderr)
         if name == "truncated":
@@ -336,7 +336,7 @@ def broken_scenarios(draw):
 
 
 def test_base_scenario_is_valid(tmp_path):
-    from quadrig_mj.scenarios import load_file, parse_scenario
+    from quadrig_mj.sim.scenarios import load_file, parse_scenario
 
     parse_scenario(BASE)
     p = tmp_path / "base.toml"
@@ -345,7 +345,7 @@ def test_base_scenario_is_valid(tmp_path):
 
 
 def _assert_refused(d: dict, word: str) -> None:
-    from quadrig_mj.scenarios import parse_scenario
+    from quadrig_mj.sim.scenarios import parse_scenario
 
     with pytest.raises(QuadrigError) as e:
         parse_scenario(d)
@@ -509,7 +509,7 @@ def test_compare_scenario_table(tmp_path):
     assert rc == 0 and out.count("\n") >= 6
     assert all(name in out for name in NAMES) and "recovered" in out
     # every run recorded, with its status
-    from quadrig_mj.recording_reader import inspect_recording
+    from quadrig_mj.recording.reader import inspect_recording
 
     for name in NAMES:
         s = inspect_recording(rec / f"short_{name}.mcap")
@@ -533,7 +533,7 @@ def test_real_processes_on_bad_input(tmp_path):
                        (["run", "--controller", "lqr", "--initial", "0.8", "0", "0", "--gains", "defaults"],
                         "0.8"),
                        (["compare", "--scenario", "nosuch"], "nosuch")):
-        p = subprocess.run([sys.executable, "-m", "quadrig_mj.cli", *argv],
+        p = subprocess.run([sys.executable, "-m", "quadrig_mj.cli.main", *argv],
                            capture_output=True, text=True, timeout=120, env=env)
         assert p.returncode == 2 and word in p.stderr, (argv, p.stderr)
         assert_clean_error(p.returncode, p.stderr)

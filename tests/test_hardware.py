@@ -1,4 +1,4 @@
-"""Sensor and actuator models of the real rig (quadrig_mj.hardware) and their use in sim."""
+"""Sensor and actuator models of the real rig (quadrig_mj.sim.hardware) and their use in sim."""
 
 from __future__ import annotations
 
@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from quadrig_mj.errors import QuadrigError
-from quadrig_mj.hardware import Actuators, HardwareConfig, Sensors
-from quadrig_mj.sim import Scenario, simulate
+from quadrig_mj.sim.hardware import Actuators, HardwareConfig, Sensors
+from quadrig_mj.sim.loop import Scenario, simulate
 
 from openloop import OpenLoop, lumped  # noqa: F401 (fixture)
 
@@ -156,7 +156,7 @@ def test_same_inputs_give_byte_identical_mcap_payloads(tmp_path):
     import dataclasses
 
     from quadrig_mj import api
-    from quadrig_mj.record import Recorder
+    from quadrig_mj.recording.record import Recorder
 
     spec = api.load_scenario("realistic", duration_s=0.5)
     runs = []
@@ -174,8 +174,8 @@ def test_same_inputs_give_byte_identical_mcap_payloads(tmp_path):
 
 
 def test_recording_names_the_seed_of_a_noisy_run(lumped, tmp_path):
-    from quadrig_mj.record import Recorder
-    from quadrig_mj.recording_reader import inspect_recording
+    from quadrig_mj.recording.record import Recorder
+    from quadrig_mj.recording.reader import inspect_recording
 
     for hw, seed, want in ((HardwareConfig(angle_noise_std_rad=1e-3), 5, 5),
                            (HardwareConfig(), 5, None)):

@@ -1,4 +1,4 @@
-"""Metrics against closed-form answers (quadrig_mj.metrics)."""
+"""Metrics against closed-form answers (quadrig_mj.sim.metrics)."""
 
 from __future__ import annotations
 
@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from quadrig_mj import metrics
-from quadrig_mj.sim import Result, Scenario
+from quadrig_mj.sim import metrics
+from quadrig_mj.sim.loop import Result, Scenario
 
 
 def _decay(T: float = 10.0, dt: float = 1e-3, a: float = 2.0,

@@ -16,8 +16,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from quadrig_mj.model import DEFAULT_MODEL, ROOT, SPIN, Perturbation, load_rig
-from quadrig_mj.rotor import RotorDrive
+from quadrig_mj.plant.model import DEFAULT_MODEL, ROOT, SPIN, Perturbation, load_rig
+from quadrig_mj.plant.rotor import RotorDrive
 
 #: DESIGN.md "Default parameters" (OS4): m [kg], l [m], Ix, Iy, Iz, Jp [kg m^2], b [N s^2],
 #: d [N m s^2]. Ix, Iy, Iz are of the whole moving quadrotor assembly (frame + propellers).

@@ -13,9 +13,9 @@ from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 from mcap.reader import make_reader
 from pd_controller import PD, make
 
-from quadrig_mj.analytic import LumpedParams
+from quadrig_mj.plant.analytic import LumpedParams
 from quadrig_mj.errors import QuadrigError
-from quadrig_mj.record import (
+from quadrig_mj.recording.record import (
     INTERRUPTED,
     TOPIC_COMMAND,
     TOPIC_SCENE,
@@ -23,8 +23,8 @@ from quadrig_mj.record import (
     TOPIC_TF,
     Recorder,
 )
-from quadrig_mj.recording_reader import _Decoder, inspect_recording, load_recording, recover
-from quadrig_mj.sim import simulate
+from quadrig_mj.recording.reader import _Decoder, inspect_recording, load_recording, recover
+from quadrig_mj.sim.loop import simulate
 
 
 class QposLog:
@@ -343,8 +343,8 @@ def test_early_stop_is_recorded_with_its_status(tmp_path):
 def test_hand_encoded_transforms_decode_exactly():
     """The numpy-built FrameTransforms bytes decode with Foxglove's own schema to the
     exact values, for timestamps whose varints take 0 (zero fields), 1, 2 and 5 bytes."""
-    from quadrig_mj.model import load_rig
-    from quadrig_mj.record import TransformTree
+    from quadrig_mj.plant.model import load_rig
+    from quadrig_mj.recording.record import TransformTree
 
     rig = load_rig()
     tree = TransformTree(rig)

@@ -13,8 +13,8 @@ import pytest
 from quadrig_controllers import NAMES
 
 from quadrig_mj import api
-from quadrig_mj.metrics import SETTLE_TOL_RAD
-from quadrig_mj.tuning import CORNERS, TUNED_PATH, read_tuned_raw
+from quadrig_mj.sim.metrics import SETTLE_TOL_RAD
+from quadrig_mj.studies.tuning import CORNERS, TUNED_PATH, read_tuned_raw
 
 # CORNERS: the tilt-range corners at +/-0.6 rad (34 deg, inside the 40 deg stops) with yaw
 # errors of both signs, the states the tuner also requires regulation from; this test

@@ -12,9 +12,9 @@ import pytest
 from pd_controller import make
 
 from quadrig_mj.errors import QuadrigError
-from quadrig_mj.record import Recorder
-from quadrig_mj.recording_reader import load_recording
-from quadrig_mj.render import (
+from quadrig_mj.recording.record import Recorder
+from quadrig_mj.recording.reader import load_recording
+from quadrig_mj.recording.render import (
     FrameRenderer,
     VideoOptions,
     build_scene,
@@ -22,7 +22,7 @@ from quadrig_mj.render import (
     overlay_text,
     write_video,
 )
-from quadrig_mj.sim import simulate
+from quadrig_mj.sim.loop import simulate
 
 
 def _record(path, duration, angles):

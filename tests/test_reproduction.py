@@ -8,8 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from quadrig_mj.cli import main
-from quadrig_mj.report import DOCS_DIR, TABLES, load_paper_reference
+from quadrig_mj.cli.main import main
+from quadrig_mj.report.reproduction import DOCS_DIR, TABLES, load_paper_reference
 
 
 @pytest.fixture(scope="module")

@@ -8,8 +8,8 @@ from pathlib import Path
 import pytest
 
 from quadrig_mj import QuadrigError
-from quadrig_mj.analytic import LumpedParams
-from quadrig_mj.scenarios import (BUILTINS, builtin_path, controllers_model, load_file,
+from quadrig_mj.plant.analytic import LumpedParams
+from quadrig_mj.sim.scenarios import (BUILTINS, builtin_path, controllers_model, load_file,
                                   load_scenario)
 
 GOOD = """\

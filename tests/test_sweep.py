@@ -10,11 +10,11 @@ import pytest
 import scipy.linalg
 
 from quadrig_controllers.base import Command, Controller
-from quadrig_mj import sweep
-from quadrig_mj.analytic import hover_linearization
+from quadrig_mj.studies import sweep
+from quadrig_mj.plant.analytic import hover_linearization
 from quadrig_mj.errors import QuadrigError
-from quadrig_mj.model import Perturbation
-from quadrig_mj.sim import Scenario, simulate
+from quadrig_mj.plant.model import Perturbation
+from quadrig_mj.sim.loop import Scenario, simulate
 
 # Short runs keep the suite lean: 0.6 s = 600 physics steps from the seed's initial state.
 SHORT = Scenario(name="short", duration_s=0.6)
@@ -98,7 +98,7 @@ def test_hardware_and_fault_scenarios_run_through_simulate():
     # The batched loop knows nothing of encoders, board delay or faults: a sweep over the
     # realistic scenario must give exactly what simulate() gives (same seeded noise), for
     # batches large enough to take the batched path too.
-    from quadrig_mj.scenarios import load_scenario
+    from quadrig_mj.sim.scenarios import load_scenario
 
     real = dataclasses.replace(load_scenario("realistic").scenario, duration_s=0.3)
     assert not real.is_ideal
@@ -192,7 +192,7 @@ def test_grids_of_gains_and_of_initial_states():
 
 
 def metrics_itse(result) -> float:
-    from quadrig_mj.metrics import itse
+    from quadrig_mj.sim.metrics import itse
 
     return itse(result.t, result.x[:, :3])
 
@@ -270,7 +270,7 @@ def test_bad_input_is_one_line():
 
 def test_cli_sweep_writes_table_summary_and_plot(tmp_path, capsys):
     from quadrig_mj import api
-    from quadrig_mj.cli import main
+    from quadrig_mj.cli.main import main
 
     out = tmp_path / "mc"
     rc = main(["sweep", "--controllers", "lqr", "--n", "2", "--duration", "0.5", "--seed", "4",
@@ -300,7 +300,7 @@ def test_cli_sweep_writes_table_summary_and_plot(tmp_path, capsys):
     (["--duration", "-1"], "--duration -1"), (["--scheduler", "localhost"], "tcp://HOST:PORT"),
 ])
 def test_cli_sweep_bad_input(argv, message, capsys, tmp_path):
-    from quadrig_mj.cli import main
+    from quadrig_mj.cli.main import main
 
     rc = main(["sweep", "--n", "1", "--duration", "0.1", "--out-dir", str(tmp_path),
                "--no-progress"] + argv)
@@ -309,7 +309,7 @@ def test_cli_sweep_bad_input(argv, message, capsys, tmp_path):
 
 
 def test_tuning_through_the_engine_equals_builtin_map():
-    from quadrig_mj import tuning
+    from quadrig_mj.studies import tuning
     from quadrig_mj.api import load_scenario
 
     spec = load_scenario("nominal", duration_s=2.0)  # long enough for LQR to regulate

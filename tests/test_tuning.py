@@ -9,8 +9,8 @@ from pathlib import Path
 import pytest
 
 from quadrig_mj import api
-from quadrig_mj.metrics import Metrics
-from quadrig_mj.tuning import (SearchSettings, objective, round_sig, tune, tuned_params,
+from quadrig_mj.sim.metrics import Metrics
+from quadrig_mj.studies.tuning import (SearchSettings, objective, round_sig, tune, tuned_params,
                                write_tuned)
 
 # A cheap tuning problem: 1 s from a small tilt, few runs, one regulation check.
@@ -69,7 +69,7 @@ def test_round_sig() -> None:
 
 def test_tune_command_writes_and_then_checks(tmp_path: Path,
                                              capsys: pytest.CaptureFixture[str]) -> None:
-    from quadrig_mj.cli import main
+    from quadrig_mj.cli.main import main
 
     sc = tmp_path / "short.toml"
     sc.write_text("duration_s = 0.5\ncontrol_period_s = 0.001\n"

@@ -23,10 +23,10 @@ from typing import Callable
 import mujoco
 import numpy as np
 
-from .errors import QuadrigError
+from quadrig_mj.errors import QuadrigError
 
 #: Repository root (the package lives in ``<root>/quadrig_mj``).
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 #: Default rig model; ``QUADRIG_MODEL`` overrides it.
 DEFAULT_MODEL = ROOT / "models" / "rig.xml"
 

@@ -8,7 +8,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from .recording_reader import inspect_recording
+from quadrig_mj.recording.reader import inspect_recording
 
 
 def register(sub: argparse._SubParsersAction) -> None:

@@ -5,7 +5,7 @@ The numbers quoted here are those of the built-in ``realistic`` scenario
 
 The seed's rig (section 2.3) measures the three angles with HP HEDS-5700 optical
 incremental encoders read by a dSpace DS1104 board, which also closes the loop and drives
-the motors by PWM. What that adds to the ideal loop of :mod:`quadrig_mj.sim`:
+the motors by PWM. What that adds to the ideal loop of :mod:`quadrig_mj.sim.loop`:
 
 Sensing (:class:`Sensors`)
     * **Encoder quantization**: ``counts = floor((angle + noise) / q)`` with
@@ -40,9 +40,9 @@ Actuation (:class:`Actuators`)
     * **One-sample delay**: the command computed from sample k reaches the motors at
       sample k + 1 (computation and I/O time of the board); before the first computed
       command the motors hold the hover speed the run starts at. The sampled loop
-      itself (zero-order hold over the control period) is :mod:`quadrig_mj.sim`'s.
+      itself (zero-order hold over the control period) is :mod:`quadrig_mj.sim.loop`'s.
     * **Motor lag**: first-order, time constant from the MJCF's custom numeric
-      ``motor_time_constant_s`` (:func:`quadrig_mj.model.load_rig` ``motor_lag=True``);
+      ``motor_time_constant_s`` (:func:`quadrig_mj.plant.model.load_rig` ``motor_lag=True``);
       a scenario switches it on with ``motor_lag``.
 
 MuJoCo 4 actuators also have a ``delay`` attribute (a delay in physics time applied to
@@ -60,9 +60,9 @@ from typing import Any
 import mujoco
 import numpy as np
 
-from .errors import QuadrigError
-from .model import Rig
-from .rotor import RotorDrive
+from quadrig_mj.errors import QuadrigError
+from quadrig_mj.plant.model import Rig
+from quadrig_mj.plant.rotor import RotorDrive
 
 #: Accepted values of :attr:`HardwareConfig.rates`.
 RATE_SOURCES = ("ideal", "estimated")

@@ -11,7 +11,7 @@ summary with repeated schemas/channels, statistics, indexes, summary offsets, fo
 
 Schemas and channels are written to the data section outside any chunk, right when they
 are registered, so a file cut anywhere after them still names its channels for
-:func:`quadrig_mj.recording_reader.recover`.
+:func:`quadrig_mj.recording.reader.recover`.
 
 Also here: :class:`PackedLayout`, the protobuf wire format of a message made only of
 doubles, packed repeated doubles and bools, encoded for many rows at once with numpy.

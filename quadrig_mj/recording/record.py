@@ -1,4 +1,4 @@
-"""Record a run to MCAP for Foxglove: an :class:`Observer` of :func:`quadrig_mj.sim.simulate`.
+"""Record a run to MCAP for Foxglove: an :class:`Observer` of :func:`quadrig_mj.sim.loop.simulate`.
 
 Channels (topic, schema, rate; times are simulation time, t = 0 at the start):
 
@@ -25,7 +25,7 @@ The exact MJCF text the plant was compiled from is attached as ``rig.xml``.
 Encoding: protobuf. The per-step messages hold float64 values, which protobuf stores as
 their 8 bytes -- exactly, with no text round trip -- and since our messages have a fixed
 layout a whole second of them is encoded with one numpy assignment per field
-(:class:`quadrig_mj.mcapio.PackedLayout`). JSON was measured first: ``json.dumps`` of
+(:class:`quadrig_mj.recording.mcapio.PackedLayout`). JSON was measured first: ``json.dumps`` of
 the 15 floats of one state costs about 8.5 us here (the shortest round-trip ``repr`` of a
 full-precision double is slow), a quarter of a whole 35 us control step on its own, before
 the 4 us per message that ``mcap.Writer.add_message`` adds. Foxglove reads protobuf
@@ -60,8 +60,8 @@ import numpy as np
 from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 
-from .errors import QuadrigError
-from .mcapio import (
+from quadrig_mj.errors import QuadrigError
+from quadrig_mj.recording.mcapio import (
     BulkMcapWriter,
     Field,
     PackedLayout,
@@ -69,7 +69,7 @@ from .mcapio import (
     file_descriptor_set,
     proto_name,
 )
-from .model import BODIES, Rig
+from quadrig_mj.plant.model import BODIES, Rig
 
 #: Version of the recording layout below; readers check it.
 FORMAT_VERSION = "1"
@@ -154,7 +154,7 @@ def to_json(v: Any) -> str:
 def _versions() -> tuple[tuple[str, str], ...]:
     from importlib.metadata import version
 
-    from . import __version__
+    from quadrig_mj import __version__
 
     out = {"quadrig": __version__, "mujoco": mujoco.__version__, "numpy": np.__version__,
            "python": platform.python_version()}

@@ -2,7 +2,7 @@
 
 The controller uses its tuned parameters from ``controllers/tuned.toml`` when that file has
 an entry for it (else its defaults), then the scenario file's ``[controller.config]``.
-Metrics and units: ``quadrig_mj.metrics``; the attitude error is (phi, theta, psi) [rad]
+Metrics and units: ``quadrig_mj.sim.metrics``; the attitude error is (phi, theta, psi) [rad]
 over the scenario's horizon.
 """
 
@@ -12,7 +12,7 @@ import argparse
 import json
 import math
 
-from .errors import QuadrigError
+from quadrig_mj.errors import QuadrigError
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -32,14 +32,14 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="tuned parameters (controllers/tuned.toml) or the defaults")
     p.add_argument("--json", action="store_true",
                    help="print exactly one JSON object on stdout")
-    from .record_cli import add_arguments
+    from quadrig_mj.cli.recording import add_arguments
     add_arguments(p)
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    from . import api
-    from .metrics import UNITS
+    from quadrig_mj import api
+    from quadrig_mj.sim.metrics import UNITS
 
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
         raise QuadrigError(f"--duration {args.duration!r} must be a finite number > 0")
@@ -54,7 +54,7 @@ def run(args: argparse.Namespace) -> int:
         raise QuadrigError(f"run: scenario {spec.name} is written for controller "
                            f"{spec.controller!r}, not --controller {name!r}")
     config = api.controller_config(name, spec, gains=args.gains)
-    from .record_cli import RunRecording, metrics_for
+    from quadrig_mj.cli.recording import RunRecording, metrics_for
     with RunRecording(args, spec.name, name, metrics_for(spec),
                       metadata={"gains": args.gains}) as rr:
         out = api.run(spec, name, gains=args.gains, observers=rr.observers)

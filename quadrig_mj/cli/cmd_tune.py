@@ -1,6 +1,6 @@
 """``quadrig tune CONTROLLER``: search the controller's parameters for minimum ITSE.
 
-Deterministic (grid, then compass search; ``quadrig_mj.tuning``) on the ``nominal``
+Deterministic (grid, then compass search; ``quadrig_mj.studies.tuning``) on the ``nominal``
 scenario by default, under the rotor limits. Writes the result into
 ``controllers/tuned.toml`` (other controllers' entries are kept); with the default
 settings it reproduces the committed entry exactly. ``--check`` compares instead of
@@ -42,11 +42,11 @@ def run(args: argparse.Namespace) -> int:
 
     from quadrig_controllers import NAMES
 
-    from . import tuning
-    from .errors import QuadrigError
-    from .record import check_output
-    from .scenarios import load_scenario
-    from .sweep import SweepMapper
+    from quadrig_mj.studies import tuning
+    from quadrig_mj.errors import QuadrigError
+    from quadrig_mj.recording.record import check_output
+    from quadrig_mj.sim.scenarios import load_scenario
+    from quadrig_mj.studies.sweep import SweepMapper
 
     path = args.out if args.out is not None else tuning.TUNED_PATH
     names = NAMES if args.controller == "all" else (args.controller,)

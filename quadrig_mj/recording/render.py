@@ -27,10 +27,10 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from .errors import QuadrigError
-from .model import ANGLE_JOINTS, PROP_JOINTS, ROOT
-from .record import check_output, open_output
-from .recording_reader import Recording
+from quadrig_mj.errors import QuadrigError
+from quadrig_mj.plant.model import ANGLE_JOINTS, PROP_JOINTS, ROOT
+from quadrig_mj.recording.record import check_output, open_output
+from quadrig_mj.recording.reader import Recording
 
 CAMERAS = ("fixed", "tracking", "both")
 

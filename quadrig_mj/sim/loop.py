@@ -4,8 +4,8 @@ One control step: read the frame state and rotor speeds through the rig's sensor
 the controller for rotor speeds, pass them through the board's actuation (limits,
 command resolution, delay), then run ``control_period / timestep`` physics steps with
 the rotor model updating thrust and drag before every one (zero-order hold). With the
-default :class:`~quadrig_mj.hardware.HardwareConfig` the sensors and the board are ideal
-(the paper's setting); faults (:mod:`quadrig_mj.faults`) are applied at control samples.
+default :class:`~quadrig_mj.sim.hardware.HardwareConfig` the sensors and the board are ideal
+(the paper's setting); faults (:mod:`quadrig_mj.sim.faults`) are applied at control samples.
 
 Exit statuses of a run (:attr:`Result.status`):
 
@@ -38,10 +38,10 @@ from typing import Any, Protocol
 import mujoco
 import numpy as np
 
-from .errors import QuadrigError
-from .faults import Fault, FaultSchedule, Recovery, RotorFault, SensorDropout, TorqueDisturbance
-from .hardware import Actuators, FaultableDrive, HardwareConfig, Sensors
-from .model import Perturbation, Rig, load_rig
+from quadrig_mj.errors import QuadrigError
+from quadrig_mj.sim.faults import Fault, FaultSchedule, Recovery, RotorFault, SensorDropout, TorqueDisturbance
+from quadrig_mj.sim.hardware import Actuators, FaultableDrive, HardwareConfig, Sensors
+from quadrig_mj.plant.model import Perturbation, Rig, load_rig
 
 #: Exit statuses of a run.
 OK, DIVERGED, LIMIT_HIT, SATURATED = "ok", "diverged", "limit-hit", "saturated"
@@ -59,7 +59,7 @@ class Scenario:
     differ from the controllers' (nominal) model. ``timestep_s=None`` keeps the model's.
 
     Realism and faults (defaults: the ideal rig of the paper): ``hardware`` models the
-    sensors and the board (:class:`~quadrig_mj.hardware.HardwareConfig`), ``faults`` are
+    sensors and the board (:class:`~quadrig_mj.sim.hardware.HardwareConfig`), ``faults`` are
     injected at stated times, ``stops`` says what reaching a joint stop does ("end" the
     run or "hold" the frame), ``max_saturation_s`` [s] ends a run whose command stays cut
     by the limits that long (``None``: never), ``seed`` seeds the run's own random
@@ -219,7 +219,7 @@ class Result:
 
     @property
     def recovered(self) -> bool:
-        """Whether the run recovered by its scenario's :class:`~quadrig_mj.faults.Recovery`."""
+        """Whether the run recovered by its scenario's :class:`~quadrig_mj.sim.faults.Recovery`."""
         return self.scenario.recovery(self)
 
 

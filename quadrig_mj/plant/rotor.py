@@ -20,7 +20,7 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-from .model import Rig
+from quadrig_mj.plant.model import Rig
 
 
 class RotorDrive:

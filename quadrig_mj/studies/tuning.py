@@ -39,10 +39,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from .errors import QuadrigError
-from .metrics import SETTLE_TOL_RAD, Metrics
-from .model import ROOT
-from .scenarios import ScenarioSpec, load_scenario
+from quadrig_mj.errors import QuadrigError
+from quadrig_mj.sim.metrics import SETTLE_TOL_RAD, Metrics
+from quadrig_mj.plant.model import ROOT
+from quadrig_mj.sim.scenarios import ScenarioSpec, load_scenario
 
 #: The versioned file of tuned gains.
 TUNED_PATH = ROOT / "controllers" / "tuned.toml"
@@ -173,7 +173,7 @@ def objective(m: Metrics, tol_rad: float = SETTLE_TOL_RAD) -> float:
 
 def evaluate(c: Candidate) -> Metrics:
     """Run one candidate (top-level function, so process pools can pickle it)."""
-    from .api import run
+    from quadrig_mj.api import run
 
     return run(c.spec, c.controller, config=dict(c.params), gains="defaults").metrics
 

@@ -26,9 +26,9 @@ from mcap.reader import SeekingReader
 from mcap.records import Attachment, Channel, Footer, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 
-from .errors import QuadrigError
-from .mcapio import MAGIC, BulkMcapWriter, Field, PackedLayout
-from .record import (
+from quadrig_mj.errors import QuadrigError
+from quadrig_mj.recording.mcapio import MAGIC, BulkMcapWriter, Field, PackedLayout
+from quadrig_mj.recording.record import (
     FORMAT_VERSION,
     META_RESULT,
     META_RUN,

@@ -12,9 +12,9 @@ import math
 
 import numpy as np
 
-from .errors import QuadrigError
-from .model import load_rig
-from .rotor import RotorDrive
+from quadrig_mj.errors import QuadrigError
+from quadrig_mj.plant.model import load_rig
+from quadrig_mj.plant.rotor import RotorDrive
 
 
 def register(sub: argparse._SubParsersAction) -> None:

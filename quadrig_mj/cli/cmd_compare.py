@@ -21,7 +21,7 @@ import sys
 import time
 from pathlib import Path
 
-from .errors import QuadrigError
+from quadrig_mj.errors import QuadrigError
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -36,13 +36,13 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="with --scenario: tuned parameters or the defaults")
     p.add_argument("--json", action="store_true",
                    help="with --scenario: print exactly one JSON object on stdout")
-    from .record_cli import add_arguments
+    from quadrig_mj.cli.recording import add_arguments
     add_arguments(p, many=True)
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    from . import report
+    from quadrig_mj.report import reproduction as report
 
     if args.scenario is not None:
         if args.out_dir is not None:
@@ -54,7 +54,7 @@ def run(args: argparse.Namespace) -> int:
 
     out_dir = args.out_dir if args.out_dir is not None else report.DOCS_DIR
     t0 = time.perf_counter()
-    from .record_cli import recording_mapper
+    from quadrig_mj.cli.recording import recording_mapper
     mapper, notes = recording_mapper(args)
     outputs = report.run_all(mapper)
     t_sim = time.perf_counter() - t0
@@ -78,9 +78,9 @@ def run_scenarios(args: argparse.Namespace, names: list[str], gains: str,
     every run recorded as the recording options ask (status included)."""
     from quadrig_controllers import NAMES
 
-    from . import api
-    from .record_cli import DEFAULT_DIR, RunRecording, _make_dir, _slug, metrics_for
-    from .scenarios import FAULTS
+    from quadrig_mj import api
+    from quadrig_mj.cli.recording import DEFAULT_DIR, RunRecording, _make_dir, _slug, metrics_for
+    from quadrig_mj.sim.scenarios import FAULTS
 
     expanded = [n for name in names for n in (FAULTS if name == "faults" else (name,))]
     specs = [api.load_scenario(n) for n in expanded]  # every file checked before any run

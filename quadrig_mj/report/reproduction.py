@@ -29,10 +29,10 @@ from typing import Any
 
 import numpy as np
 
-from .api import RunOutput
-from .errors import QuadrigError
-from .model import ROOT
-from .tuning import Mapper
+from quadrig_mj.api import RunOutput
+from quadrig_mj.errors import QuadrigError
+from quadrig_mj.plant.model import ROOT
+from quadrig_mj.studies.tuning import Mapper
 
 #: The seed's table values, quoted (reference only).
 PAPER_REFERENCE = ROOT / "docs" / "paper_reference.toml"
@@ -66,7 +66,7 @@ class Job:
 
 
 def run_job(job: Job) -> RunOutput:
-    from .api import run
+    from quadrig_mj.api import run
 
     return run(job.scenario, job.controller)
 
@@ -220,7 +220,7 @@ def plot_responses(outputs: Mapping[tuple[str, str], RunOutput], table: Table,
     import matplotlib.pyplot as plt
     from quadrig_controllers import NAMES
 
-    from .scenarios import controllers_model, load_scenario
+    from quadrig_mj.sim.scenarios import controllers_model, load_scenario
 
     spec = load_scenario(table.scenario)
     w_ss = controllers_model(spec.scenario).omega_hover
@@ -254,7 +254,7 @@ def plot_responses(outputs: Mapping[tuple[str, str], RunOutput], table: Table,
 # ----------------------------------------------------------------------------- report
 
 def _scenario_lines(name: str) -> list[str]:
-    from .scenarios import controllers_model, load_scenario
+    from quadrig_mj.sim.scenarios import controllers_model, load_scenario
 
     sc = load_scenario(name).scenario
     p = sc.perturbation
@@ -275,7 +275,7 @@ def at_bound(controller: str, key: str, value: float) -> bool:
     """Whether a tuned value sits at an end of the controller's ``tunable`` range."""
     from quadrig_controllers import CLASSES
 
-    from .tuning import SearchSettings, round_sig
+    from quadrig_mj.studies.tuning import SearchSettings, round_sig
 
     lo, hi, _ = CLASSES[controller].tunable[key]
     digits = SearchSettings().significant_digits
@@ -285,7 +285,7 @@ def at_bound(controller: str, key: str, value: float) -> bool:
 def _tuned_lines() -> list[str]:
     from quadrig_controllers import CLASSES, NAMES
 
-    from .tuning import TUNED_PATH, read_tuned_raw
+    from quadrig_mj.studies.tuning import TUNED_PATH, read_tuned_raw
 
     raw = read_tuned_raw(TUNED_PATH) if TUNED_PATH.exists() else {}
     lines = ["| Controller | tuned parameters (`controllers/tuned.toml`; † = at an end of the "
@@ -315,8 +315,8 @@ def ranking_comparison(rows: Sequence[Mapping[str, Any]]) -> str:
 
 def write_report(outputs: Mapping[tuple[str, str], RunOutput], out_dir: Path) -> list[Path]:
     """Write the CSV tables, the figures and ``reproduction.md`` into ``out_dir``."""
-    from .metrics import SETTLE_TOL_RAD
-    from .tuning import CORNERS
+    from quadrig_mj.sim.metrics import SETTLE_TOL_RAD
+    from quadrig_mj.studies.tuning import CORNERS
 
     out_dir.mkdir(parents=True, exist_ok=True)
     paper = load_paper_reference()
@@ -391,9 +391,9 @@ def discussion(outputs: Mapping[tuple[str, str], RunOutput],
     """Where and why quadrig's reproduction differs from the paper (data-driven parts)."""
     from quadrig_controllers import NAMES
 
-    from .metrics import itse as _itse
-    from .scenarios import controllers_model, load_scenario
-    from .tuning import TUNED_PATH, read_tuned_raw
+    from quadrig_mj.sim.metrics import itse as _itse
+    from quadrig_mj.sim.scenarios import controllers_model, load_scenario
+    from quadrig_mj.studies.tuning import TUNED_PATH, read_tuned_raw
 
     nom, unc = (rows_by_table[t.key] for t in TABLES)
     by_n = {r["controller"]: r for r in nom}

@@ -22,7 +22,7 @@ import sys
 import time
 from pathlib import Path
 
-from .errors import QuadrigError
+from quadrig_mj.errors import QuadrigError
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -67,8 +67,8 @@ def _controllers(text: str) -> list[str]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from . import sweep
-    from .api import controller_config, load_scenario
+    from quadrig_mj.studies import sweep
+    from quadrig_mj.api import controller_config, load_scenario
 
     if args.n < 1:
         raise QuadrigError(f"--n {args.n} must be >= 1")
@@ -85,7 +85,7 @@ def run(args: argparse.Namespace) -> int:
     configs = {n: controller_config(n, spec) for n in names}
     jobs = sweep.monte_carlo_jobs(names, args.n, args.seed, spec.scenario,
                                   sweep.PlantSpread.uniform(args.spread), configs)
-    from .record_cli import check_writable_dir
+    from quadrig_mj.cli.recording import check_writable_dir
 
     check_writable_dir(args.out_dir, "--out-dir")  # before the runs, not after
     nw = args.workers or sweep.default_workers()

@@ -8,9 +8,9 @@ from __future__ import annotations
 
 import argparse
 
-from .record import check_output
-from .recording_reader import load_recording
-from .render import add_video_arguments, video_options, write_video
+from quadrig_mj.recording.record import check_output
+from quadrig_mj.recording.reader import load_recording
+from quadrig_mj.recording.render import add_video_arguments, video_options, write_video
 
 
 def register(sub: argparse._SubParsersAction) -> None:

@@ -12,18 +12,18 @@ import importlib
 import sys
 from collections.abc import Sequence
 
-from .errors import QuadrigError
+from quadrig_mj.errors import QuadrigError
 
 #: Subcommand modules, in the order ``quadrig --help`` lists them.
 COMMAND_MODULES = (
-    "quadrig_mj.cmd_hover",
-    "quadrig_mj.cmd_run",
-    "quadrig_mj.cmd_compare",
-    "quadrig_mj.cmd_tune",
-    "quadrig_mj.cmd_info",
-    "quadrig_mj.cmd_recover",
-    "quadrig_mj.cmd_render",
-    "quadrig_mj.cmd_sweep",
+    "quadrig_mj.cli.cmd_hover",
+    "quadrig_mj.cli.cmd_run",
+    "quadrig_mj.cli.cmd_compare",
+    "quadrig_mj.cli.cmd_tune",
+    "quadrig_mj.cli.cmd_info",
+    "quadrig_mj.cli.cmd_recover",
+    "quadrig_mj.cli.cmd_render",
+    "quadrig_mj.cli.cmd_sweep",
 )
 
 
@@ -36,7 +36,7 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from . import __version__
+    from quadrig_mj import __version__
 
     parser = _Parser(prog="quadrig", description="MuJoCo simulation of the 3-DOF quadrotor "
                      "gimbal rig and its four controllers.")

@@ -46,11 +46,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from .analytic import LumpedParams
-from .errors import QuadrigError
-from .faults import REALISM_KEYS, realism_from_tables
-from .model import ROOT, Perturbation, load_nominal_params
-from .sim import Scenario
+from quadrig_mj.plant.analytic import LumpedParams
+from quadrig_mj.errors import QuadrigError
+from quadrig_mj.sim.faults import REALISM_KEYS, realism_from_tables
+from quadrig_mj.plant.model import ROOT, Perturbation, load_nominal_params
+from quadrig_mj.sim.loop import Scenario
 
 #: Directory of the built-in scenarios.
 SCENARIO_DIR = ROOT / "scenarios"

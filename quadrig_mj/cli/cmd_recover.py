@@ -11,8 +11,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from .errors import QuadrigError
-from .recording_reader import recover
+from quadrig_mj.errors import QuadrigError
+from quadrig_mj.recording.reader import recover
 
 
 def register(sub: argparse._SubParsersAction) -> None:

@@ -16,8 +16,8 @@ from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
-from .errors import QuadrigError
-from .record import Recorder, check_output
+from quadrig_mj.errors import QuadrigError
+from quadrig_mj.recording.record import Recorder, check_output
 
 #: Where recordings go when no ``--out`` is given (relative to the working directory).
 DEFAULT_DIR = Path("runs")
@@ -25,7 +25,7 @@ DEFAULT_DIR = Path("runs")
 
 def add_arguments(p: argparse.ArgumentParser, many: bool = False) -> None:
     """Add the recording and video options (``many``: directories, one file per run)."""
-    from .render import add_video_arguments
+    from quadrig_mj.recording.render import add_video_arguments
 
     what = "DIR" if many else "PATH"
     p.add_argument("--out", metavar=what, default=None,
@@ -55,8 +55,8 @@ def default_path(scenario: str, controller: str, directory: Path = DEFAULT_DIR) 
 
 def metrics_for(spec: Any) -> Callable[[Any], Mapping[str, float]]:
     """The run's metrics as the harness computes them (numbers only, inf as None)."""
-    from .metrics import compute
-    from .scenarios import controllers_model
+    from quadrig_mj.sim.metrics import compute
+    from quadrig_mj.sim.scenarios import controllers_model
 
     hover = controllers_model(spec.scenario).omega_hover
 
@@ -79,7 +79,7 @@ class RunRecording:
                  metrics: Callable[[Any], Mapping[str, float]] | None = None,
                  out: Path | None = None, video: Path | None = None,
                  metadata: Mapping[str, Any] | None = None) -> None:
-        from .render import video_options
+        from quadrig_mj.recording.render import video_options
 
         self.video = video if video is not None else (
             Path(args.video) if args.video else None)
@@ -126,8 +126,8 @@ class RunRecording:
             if self.path is not None and self.keep:
                 notes.append(f"recorded {self.path}")
             if self.video is not None and self.path is not None:
-                from .recording_reader import load_recording
-                from .render import write_video
+                from quadrig_mj.recording.reader import load_recording
+                from quadrig_mj.recording.render import write_video
 
                 rep = write_video(load_recording(self.path), self.video, self.opts,
                                   force=self.force)
@@ -154,7 +154,7 @@ def recording_mapper(args: argparse.Namespace) -> tuple[Callable[..., Any], list
         _make_dir(video_dir, "--video")
 
     def mapper(fn: Callable[[Any], Any], jobs: Any) -> Any:
-        from . import api
+        from quadrig_mj import api
 
         jobs = list(jobs)
         stems = [f"{_slug(j.scenario)}_{_slug(j.controller)}" for j in jobs]

@@ -10,8 +10,8 @@ stepped together: every control step the controller sees the states of the whole
 (vectorized when it implements :class:`BatchController`, else one instance per run), and one
 ``mujoco.rollout`` call advances every run of the batch by one physics step, each run on its
 own (possibly perturbed) ``MjModel``. The rotor model's ``ctrl = Omega^2`` is written between
-those one-step calls, exactly as :class:`quadrig_mj.rotor.RotorDrive` does before every
-``mj_step``, so a batch run is the same closed loop as :func:`quadrig_mj.sim.simulate`
+those one-step calls, exactly as :class:`quadrig_mj.plant.rotor.RotorDrive` does before every
+``mj_step``, so a batch run is the same closed loop as :func:`quadrig_mj.sim.loop.simulate`
 (tested to be bit-identical for per-run controllers). Each worker compiles a plant once per
 distinct perturbation (tasks are plant-major, so the controllers of a Monte-Carlo sweep share
 it) and reuses one scratch ``MjData`` for all its rollouts.
@@ -43,12 +43,12 @@ import mujoco
 import numpy as np
 from mujoco import rollout as mj_rollout
 
-from .analytic import LumpedParams
-from .errors import QuadrigError
-from .model import Perturbation, Rig, load_rig
-from .rotor import RotorDrive
-from .scenarios import controllers_model
-from .sim import DIVERGED, LIMIT_HIT, OK, Result, Scenario, simulate
+from quadrig_mj.plant.analytic import LumpedParams
+from quadrig_mj.errors import QuadrigError
+from quadrig_mj.plant.model import Perturbation, Rig, load_rig
+from quadrig_mj.plant.rotor import RotorDrive
+from quadrig_mj.sim.scenarios import controllers_model
+from quadrig_mj.sim.loop import DIVERGED, LIMIT_HIT, OK, Result, Scenario, simulate
 
 #: State vector layout used for the rollouts (time, qpos, qvel, act, ...).
 STATE_SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS
@@ -251,8 +251,8 @@ def default_factory(name: str, model: LumpedParams, config: Mapping[str, Any]) -
 
 
 def default_metrics(result: Result, model: LumpedParams) -> dict[str, Any]:
-    """Row of :func:`quadrig_mj.metrics.compute` for one run."""
-    from .metrics import compute
+    """Row of :func:`quadrig_mj.sim.metrics.compute` for one run."""
+    from quadrig_mj.sim.metrics import compute
 
     return compute(result, model.omega_hover).as_dict()
 
@@ -422,10 +422,10 @@ def run_batch(jobs: Sequence[Job], factory: ControllerFactory = default_factory,
               ) -> list[dict[str, Any]]:
     """Run the jobs of one batch (same controller, configuration and timing) together.
 
-    Fewer than :data:`MIN_BATCH` runs take a lean copy of :func:`quadrig_mj.sim.simulate`'s
+    Fewer than :data:`MIN_BATCH` runs take a lean copy of :func:`quadrig_mj.sim.loop.simulate`'s
     loop (:func:`_run_single`) one by one; more are stepped together (see the module
     docstring). Returns one metrics row per job; when
-    ``results`` is a list, the full :class:`~quadrig_mj.sim.Result` of every run is
+    ``results`` is a list, the full :class:`~quadrig_mj.sim.loop.Result` of every run is
     appended to it as well.
     """
     w = _worker()
@@ -465,7 +465,7 @@ def run_batch(jobs: Sequence[Job], factory: ControllerFactory = default_factory,
 
 
 def _run_single(sc: Scenario, rig: Rig, controller: Any, w: _WorkerState) -> Result:
-    """One run: :func:`quadrig_mj.sim.simulate`'s closed loop with less per-step overhead.
+    """One run: :func:`quadrig_mj.sim.loop.simulate`'s closed loop with less per-step overhead.
 
     The same operations in the same order (controller; the rotor model's clip, motor
     command ``w + (d/kv) w^2`` and ``ctrl = Omega^2`` before every ``mj_step``, as in
@@ -567,7 +567,7 @@ def _step_batch(jobs: Sequence[Job], plants: Sequence[tuple[Scenario, Rig, Any]]
     Per step: gather the states, one controller call, the rig's limits, the rotor model's
     motor command ``w + (d/kv) w^2`` and ``ctrl = Omega^2`` before every physics step (as
     :class:`RotorDrive`), one rollout step into the other of two state buffers, then the
-    checks of :func:`quadrig_mj.sim.simulate` (a cheap all-runs test first, the per-run
+    checks of :func:`quadrig_mj.sim.loop.simulate` (a cheap all-runs test first, the per-run
     classification only when something ended). A finished run is parked at its initial
     state (clock kept) and its outputs are ignored.
     """
@@ -675,7 +675,7 @@ def _step_batch(jobs: Sequence[Job], plants: Sequence[tuple[Scenario, Rig, Any]]
             cur = 1 - cur
             S = views[cur]
         t_next = t + dt_ctrl
-        # Same checks, in the same order, as quadrig_mj.sim.simulate; first for all runs.
+        # Same checks, in the same order, as quadrig_mj.sim.loop.simulate; first for all runs.
         ang = S[:, iang]
         if (S[:, 0].min() >= t_next - half and isfinite(S).all()
                 and ((ang > ang_lo) & (ang < ang_hi)).all()):
@@ -883,7 +883,7 @@ def _pool(workers: int) -> Any:
             os.environ.setdefault(var, "1")
         ctx = mp.get_context(method)
         if method == "forkserver":
-            ctx.set_forkserver_preload(["quadrig_mj.sweep"])
+            ctx.set_forkserver_preload(["quadrig_mj.studies.sweep"])
         ex = _POOL[workers] = cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx)
         if not getattr(_pool, "registered", False):
             atexit.register(shutdown_pool)
@@ -1003,7 +1003,7 @@ def plot_summary(table: SweepTable, path: str | os.PathLike[str], by: str = "con
     for i, d in enumerate(data, start=1):
         ax.plot(i + rng.uniform(-0.15, 0.15, len(d)), d, ".", ms=3, alpha=0.4)
     ax.set_xticks(range(1, len(labels) + 1), labels)
-    from .metrics import UNITS
+    from quadrig_mj.sim.metrics import UNITS
 
     ax.set_ylabel(f"{value} [{UNITS[value]}]" if value in UNITS else value)
     positive = [v for d in data for v in d if np.isfinite(v) and v > 0]
@@ -1027,11 +1027,11 @@ def plot_summary(table: SweepTable, path: str | os.PathLike[str], by: str = "con
 # ------------------------------------------------------------------------ tuning
 
 class SweepMapper:
-    """``mapper(evaluate, candidates)`` for :func:`quadrig_mj.tuning.tune` on this engine.
+    """``mapper(evaluate, candidates)`` for :func:`quadrig_mj.studies.tuning.tune` on this engine.
 
     Each candidate becomes a job with the configuration ``api.run`` would give it, so the
     metrics are exactly those of ``tuning.evaluate`` (single runs go through
-    :func:`~quadrig_mj.sim.simulate` itself), in candidate order; only the time differs.
+    :func:`~quadrig_mj.sim.loop.simulate` itself), in candidate order; only the time differs.
     Any other function is mapped with the builtin ``map``.
     """
 
@@ -1039,9 +1039,9 @@ class SweepMapper:
         self.workers, self.scheduler = workers, scheduler
 
     def __call__(self, fn: Callable[[Any], Any], candidates: Iterable[Any]) -> list[Any]:
-        from . import tuning
-        from .api import controller_config
-        from .metrics import Metrics
+        from quadrig_mj.studies import tuning
+        from quadrig_mj.api import controller_config
+        from quadrig_mj.sim.metrics import Metrics
 
         cands = list(candidates)
         if fn is not tuning.evaluate:

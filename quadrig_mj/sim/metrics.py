@@ -1,6 +1,6 @@
 """Performance metrics of one run (seed section 2.5), with units and horizon stated.
 
-The run's arrays (:class:`quadrig_mj.sim.Result`) are sampled at the control period: the
+The run's arrays (:class:`quadrig_mj.sim.loop.Result`) are sampled at the control period: the
 frame state ``x = (phi, theta, psi, phi_dot, theta_dot, psi_dot)`` [rad, rad/s] at
 ``t = 0, dt, ..., T`` (T = the horizon, the scenario's ``duration_s``, unless the run
 stopped early) and the rotor-speed command ``Omega_cmd`` [rad/s], held constant over each
@@ -126,7 +126,7 @@ def overshoot_pct(e: np.ndarray) -> float:
 
 def compute(result, omega_hover_rad_s: float, settle_tol_rad: float = SETTLE_TOL_RAD
             ) -> Metrics:
-    """Metrics of a :class:`quadrig_mj.sim.Result`.
+    """Metrics of a :class:`quadrig_mj.sim.loop.Result`.
 
     ``omega_hover_rad_s`` is the hover speed of the controllers' model (the reference of
     ``effort_about_hover``).

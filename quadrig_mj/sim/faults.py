@@ -4,7 +4,7 @@ Each fault acts from the first control sample at or after its ``time_s`` (the lo
 resolution is the control period):
 
 * :class:`RotorFault` -- rotor ``rotor`` keeps only ``1 - thrust_loss`` of its thrust (and
-  of its drag torque) from then on (:class:`quadrig_mj.hardware.FaultableDrive`).
+  of its drag torque) from then on (:class:`quadrig_mj.sim.hardware.FaultableDrive`).
 * :class:`SensorDropout` -- the encoder of one angle stops counting for ``duration_s``:
   its reading is frozen at the last value (an estimated rate then reads 0, an ideal
   rate keeps its last value), then counts again from the true angle.
@@ -25,7 +25,7 @@ from typing import Any, Union
 
 import numpy as np
 
-from .errors import QuadrigError
+from quadrig_mj.errors import QuadrigError
 
 #: Joints whose encoders can drop out, in the state's order.
 ANGLES = ("phi", "theta", "psi")
@@ -223,7 +223,7 @@ class Recovery:
                 raise QuadrigError(f"recovery {name} = {v!r} must be a finite number > 0")
 
     def __call__(self, result: Any) -> bool:
-        """Did ``result`` (a :class:`quadrig_mj.sim.Result`) recover?"""
+        """Did ``result`` (a :class:`quadrig_mj.sim.loop.Result`) recover?"""
         if result.status != "ok":
             return False
         t, x = np.asarray(result.t), np.asarray(result.x)
@@ -237,10 +237,10 @@ REALISM_KEYS = frozenset({"hardware", "faults", "stops", "max_saturation_s", "se
 
 
 def realism_from_tables(data: dict[str, Any], where: str) -> dict[str, Any]:
-    """:class:`~quadrig_mj.sim.Scenario` keyword arguments from a scenario file's
+    """:class:`~quadrig_mj.sim.loop.Scenario` keyword arguments from a scenario file's
     ``[hardware]``, ``[[faults]]``, ``[recovery]``, ``stops``, ``max_saturation_s`` and
     ``seed``; keys left out keep the ideal defaults. Bad values raise one-line errors."""
-    from .hardware import HardwareConfig
+    from quadrig_mj.sim.hardware import HardwareConfig
 
     out: dict[str, Any] = {}
     if "hardware" in data:
