@@ -79,3 +79,54 @@ class Controller(abc.ABC):
         omega:
             Measured rotor speeds Omega_1..Omega_4 [rad/s].
         """
+
+
+# TEMPORARY (replaced by the batch interface of the controllers branch)
+ScalarController = Controller
+
+@dataclass
+class BatchCommand:
+    omega: np.ndarray
+    saturated: np.ndarray
+    info: dict[str, np.ndarray] = field(default_factory=dict)
+
+
+class PerRun:
+    """Batch interface from scalar controllers, one instance per run."""
+
+    batch = True
+
+    def __init__(self, make: Any) -> None:
+        self.make = make
+        self.ctrls: list[Any] = []
+
+    def reset(self, n: int = 1) -> None:
+        self.ctrls = [self.make() for _ in range(n)]
+        for c in self.ctrls:
+            c.reset()
+
+    def update(self, t: float, x: np.ndarray, omega: np.ndarray) -> BatchCommand:
+        n = len(self.ctrls)
+        w = np.full((n, 4), np.nan)
+        sat = np.zeros(n, dtype=bool)
+        info: dict[str, Any] = {}
+        for i, c in enumerate(self.ctrls):
+            cmd = c.update(t, x[i], omega[i])
+            wi = np.asarray(cmd.omega, dtype=float)
+            if wi.shape != (4,):
+                raise ValueError(f"command of shape {wi.shape}, expected (4,)")
+            w[i] = wi
+            sat[i] = bool(cmd.saturated)
+            for k, v in cmd.info.items():
+                v = np.asarray(v, dtype=float)
+                if k not in info:
+                    info[k] = np.full((n,) + v.shape, np.nan)
+                info[k][i] = v
+        return BatchCommand(w, sat, info)
+
+
+def as_batch(obj: Any) -> Any:
+    import copy
+    if getattr(obj, "batch", False):
+        return obj
+    return PerRun(lambda: copy.deepcopy(obj))

@@ -22,13 +22,10 @@ from typing import Any
 import numpy as np
 
 from quadrig_mj.errors import QuadrigError
+from quadrig_mj.sim.loop import Observer, Result, simulate
 from quadrig_mj.sim.metrics import Metrics, compute
 from quadrig_mj.sim.scenarios import ScenarioSpec, controllers_model, load_scenario as _load
-from quadrig_mj.sim.loop import Observer, Result, simulate
-
-#: Where a controller's parameters come from before ``config`` overrides them.
-GAINS = ("tuned", "defaults")
-
+from quadrig_mj.studies.tuning import GAINS, controller_config, make_controller  # noqa: F401
 
 def load_scenario(name_or_path: str | Path = "nominal", *,
                   initial_angles_rad: Sequence[float] | None = None,
@@ -40,36 +37,6 @@ def load_scenario(name_or_path: str | Path = "nominal", *,
         return spec
     angles = None if initial_angles_rad is None else tuple(float(a) for a in initial_angles_rad)
     return spec.with_overrides(initial_angles_rad=angles, duration_s=duration_s)
-
-
-def controller_config(name: str, spec: ScenarioSpec | None = None,
-                      config: Mapping[str, Any] | None = None,
-                      gains: str = "tuned") -> dict[str, Any]:
-    """The parameters a run uses, later sources winning: the controller's defaults, the
-    tuned values (``gains="tuned"``, from ``controllers/tuned.toml`` when it has an entry),
-    the scenario file's ``[controller.config]`` (if the file names this controller), then
-    ``config``. Returns only the overrides of the defaults."""
-    from quadrig_mj.studies.tuning import tuned_params
-
-    if gains not in GAINS:
-        raise QuadrigError(f"gains = {gains!r} must be one of {', '.join(GAINS)}")
-    out: dict[str, Any] = tuned_params(name) if gains == "tuned" else {}
-    if spec is not None and spec.controller == name:
-        out.update(spec.controller_config)
-    out.update(config or {})
-    return out
-
-
-def make_controller(name: str, spec: ScenarioSpec | None = None,
-                    config: Mapping[str, Any] | None = None, gains: str = "tuned"):
-    """A controller built on the controllers' (nominal) model of ``spec``'s rig."""
-    import quadrig_controllers as qc
-
-    if name not in qc.NAMES:
-        raise QuadrigError(f"controller {name!r} is not one of {', '.join(qc.NAMES)}")
-    spec = spec if spec is not None else _load("nominal")
-    return qc.make(name, controllers_model(spec.scenario),
-                   controller_config(name, spec, config, gains))
 
 
 @dataclass(frozen=True)

@@ -70,8 +70,8 @@ def test_physics_matches_the_rotor_model_every_substep():
     ts = env.reset()
     rig = load_rig()
     d = rig.make_data("hover")
-    ph = env.physics.data.ptr
-    d.qpos[:], d.qvel[:] = ph.qpos, ph.qvel
+    loop = env.loop
+    d.qpos[:], d.qvel[:] = loop.qpos[0], loop.qvel[0]
     mujoco.mj_forward(rig.model, d)
     drive = RotorDrive(rig, d)
     w = np.array([240.0, 210.0, 215.0, 235.0])
@@ -79,7 +79,7 @@ def test_physics_matches_the_rotor_model_every_substep():
         ts = env.step(w)
         drive.command(w)
         drive.step(10)
-        assert np.array_equal(ph.qpos, d.qpos) and np.array_equal(ph.qvel, d.qvel)
+        assert np.array_equal(loop.qpos[0], d.qpos) and np.array_equal(loop.qvel[0], d.qvel)
     assert np.array_equal(ts.observation["angles"], rig.state(d)[:3])
     assert dm_env.StepType.MID == ts.step_type
 
@@ -89,3 +89,8 @@ def test_bad_env_options():
         make_env(control_timestep_s=0.0015)
     with pytest.raises(QuadrigError, match="max_initial_angle_rad = 1.0"):
         make_env(max_initial_angle_rad=1.0)
+    env = make_env("nominal")
+    env.reset()
+    for bad in ([np.nan, 1.0, 1.0, 1.0], [200.0, 200.0, 200.0], [[200.0] * 4]):
+        with pytest.raises(QuadrigError, match="must be 4 finite rotor speeds"):
+            env.step(bad)

@@ -128,7 +128,7 @@ def test_diverged_by_mujoco_keeps_what_was_recorded(lumped):
     log = Log()
     sc = Scenario(duration_s=0.1, faults=(TorqueDisturbance(0.03, (1e15, 0, 0)),))
     r = simulate(sc, OpenLoop(lumped), observers=[log])
-    assert r.status == "diverged" and "BADQACC" in r.message
+    assert r.status == "diverged" and "MuJoCo reset the data" in r.message
     assert r.n == 31 and log.steps == list(range(31)) and log.result is r
     assert np.all(np.isfinite(r.x[:-1])) and np.all(np.isnan(r.x[-1]))
     assert r.x[0, 0] == 0.5  # the start is kept
@@ -194,14 +194,14 @@ def test_fault_scenarios_extend_realistic():
     for name in PAPER:
         sc = load_scenario(name).scenario
         assert sc.hardware.is_ideal and sc.faults == () and sc.stops == "end"
-        assert sc.max_saturation_s is None and sc.is_ideal
+        assert sc.max_saturation_s is None
     kinds = {"rotor_loss": RotorFault, "sensor_dropout": SensorDropout,
              "torque_step": TorqueDisturbance, "stops": TorqueDisturbance}
     for name in FAULTS:
         sc = load_scenario(name).scenario
         assert sc.name == name and sc.hardware == real.hardware and sc.recovery == real.recovery
         assert sc.motor_lag and sc.max_saturation_s == real.max_saturation_s
-        assert [type(f) for f in sc.faults] == [kinds[name]] and not sc.is_ideal
+        assert [type(f) for f in sc.faults] == [kinds[name]]
     assert load_scenario("stops").scenario.stops == "hold"
 
 

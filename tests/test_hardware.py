@@ -19,11 +19,13 @@ def test_encoder_resolution_and_truncation():
     assert hw.counts_per_rev == 2048
     q = hw.angle_resolution_rad
     assert q == pytest.approx(2 * math.pi / 2048, rel=1e-15)
-    s = Sensors(hw, 1e-3, np.random.default_rng(0))
+    s = Sensors([hw], 1e-3, [None], 50)
     rng = np.random.default_rng(1)
-    for _ in range(50):
+    for k in range(50):
         a = rng.uniform(-0.7, 0.7, 3)
-        xs, _ = s.measure(np.concatenate([a, np.zeros(3)]), np.zeros(4), np.zeros(4))
+        xs, _ = s.measure(k, np.concatenate([a, np.zeros(3)])[None], np.zeros((1, 4)),
+                          np.zeros((1, 4)))
+        xs = xs[0]
         counts = xs[:3] / q
         # the reading is a whole number of counts (up to the float rounding of k*q / q)
         assert np.allclose(counts, np.round(counts), rtol=0, atol=1e-9)
@@ -35,13 +37,14 @@ def test_rate_estimate_lag_matches_formula():
     """For a rate rising at slope c the estimate trails by T/2 + T/(exp(T/tau) - 1)."""
     T, tau, c = 1e-3, 0.01, 2.0  # rad/s^2
     hw = HardwareConfig(rates="estimated", rate_filter_time_constant_s=tau)
-    s = Sensors(hw, T, np.random.default_rng(0))
-    s.reset(np.zeros(6))
+    s = Sensors([hw], T, [None], 2001)
+    s.reset(np.zeros((1, 6)))
     lag = T / 2 + T / math.expm1(T / tau)
     for k in range(1, 2001):  # 2 s = 200 tau: transient decayed by exp(-200)
         t = k * T
-        x = np.array([0.5 * c * t * t, 0, 0, c * t, 0, 0])
-        xs, _ = s.measure(x, np.zeros(4), np.zeros(4))
+        x = np.array([[0.5 * c * t * t, 0, 0, c * t, 0, 0]])
+        xs, _ = s.measure(k, x, np.zeros((1, 4)), np.zeros((1, 4)))
+    xs = xs[0]
     # steady state of the exact recursion for a ramp input: float rounding only
     assert xs[3] == pytest.approx(c * (t - lag), rel=1e-9)
     assert lag == pytest.approx(tau, rel=0.01)  # the documented ~tau (T^2/(12 tau) = 1e-5 s)
@@ -51,13 +54,14 @@ def test_estimated_rate_quantization_step_and_filter():
     """Raw difference of counts moves in steps of q/T; filtering averages it to the mean."""
     T, w = 1e-3, 0.3  # a constant 0.3 rad/s rotation
     hw = HardwareConfig(encoder_cpr=512, rates="estimated", rate_filter_time_constant_s=0.0)
-    s = Sensors(hw, T, np.random.default_rng(0))
+    s = Sensors([hw], T, [None], 3001)
     q = hw.angle_resolution_rad
-    s.reset(np.zeros(6))
+    s.reset(np.zeros((1, 6)))
     raw = []
     for k in range(1, 3001):
-        xs, _ = s.measure(np.array([w * k * T, 0, 0, w, 0, 0]), np.zeros(4), np.zeros(4))
-        raw.append(xs[3])
+        xs, _ = s.measure(k, np.array([[w * k * T, 0, 0, w, 0, 0]]), np.zeros((1, 4)),
+                          np.zeros((1, 4)))
+        raw.append(xs[0, 3])
     raw = np.array(raw)
     assert np.allclose(raw / (q / T), np.round(raw / (q / T)), atol=1e-6)
     # mean over the window = (count change) * q / (n T): within one count of w
@@ -68,17 +72,19 @@ def test_actuator_resolution_and_one_sample_delay(rig):
     p = rig.params
     hw = HardwareConfig(command_levels=1000, command_delay_samples=1)
     hover = np.full(4, p.omega_hover)
-    a = Actuators(hw, p.omega_min, p.omega_max, hover)
+    a = Actuators([hw], np.array([p.omega_min]), np.array([p.omega_max]), hover[None], 3)
     step = (p.omega_max - p.omega_min) / 1000
-    w = np.array([100.03, 100.21, -5.0, 1e4])
-    qw = a.quantize(w)
-    assert np.allclose(qw, [100.0, 100.0 + step, p.omega_min, p.omega_max], atol=1e-9)
-    assert np.all(np.abs(a.quantize(np.linspace(0, 400, 4)) - np.linspace(0, 400, 4))
-                  <= step / 2 + 1e-12)
-    seq = [np.full(4, v) for v in (210.0, 220.0, 230.0)]
-    out = [a.delay(s) for s in seq]
+    w = np.array([[100.03, 100.21, -5.0, 1e4]])
+    qw, cut = a.quantize(w)
+    assert np.allclose(qw, [[100.0, 100.0 + step, p.omega_min, p.omega_max]], atol=1e-9)
+    assert cut.tolist() == [True]
+    inside = np.linspace(0, 400, 4)[None]
+    qi, cut = a.quantize(inside)
+    assert np.all(np.abs(qi - inside) <= step / 2 + 1e-12) and cut.tolist() == [False]
+    seq = [np.full((1, 4), v) for v in (210.0, 220.0, 230.0)]
+    out = [a.delay(k, s)[0] for k, s in enumerate(seq)]
     assert np.array_equal(out[0], hover)  # before the first computed command: hover
-    assert np.array_equal(out[1], seq[0]) and np.array_equal(out[2], seq[1])
+    assert np.array_equal(out[1], seq[0][0]) and np.array_equal(out[2], seq[1][0])
 
 
 def test_default_scenario_is_ideal(lumped):

@@ -34,10 +34,10 @@ class QposLog:
         self.q = []
 
     def step(self, run, k):
-        self.q.append(run.data.qpos.copy())
+        self.q.append(run.qpos.copy())
 
     def finish(self, run, result):
-        self.q.append(run.data.qpos.copy())
+        self.q.append(run.qpos.copy())
         self.rig = run.rig
 
 

@@ -9,19 +9,22 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from quadrig_controllers.base import Command, Controller
+from quadrig_controllers.base import BatchCommand, Command, ScalarController
 from quadrig_mj.studies import sweep
 from quadrig_mj.plant.analytic import hover_linearization
 from quadrig_mj.errors import QuadrigError
 from quadrig_mj.plant.model import Perturbation
-from quadrig_mj.sim.loop import Scenario, simulate
+from quadrig_mj.sim.loop import run_batch, simulate
+from quadrig_mj.sim.scenario import Scenario
+from quadrig_mj.sim.scenarios import controllers_model
 
 # Short runs keep the suite lean: 0.6 s = 600 physics steps from the seed's initial state.
 SHORT = Scenario(name="short", duration_s=0.6)
 
 
-class TestLQR(Controller):
-    """A plain LQR about hover (this file's own controller, independent of the package's)."""
+class TestLQR(ScalarController):
+    """A plain LQR about hover (this file's own scalar controller, independent of the
+    package's): the engine runs it one copy per run."""
 
     __test__ = False
     name = "test-lqr"
@@ -44,18 +47,20 @@ class TestLQR(Controller):
 
 
 class TestBatchLQR(TestLQR):
-    """The same law vectorized over a batch of runs (BatchController interface)."""
+    """The same law with the batch interface (all runs of a loop in one call); the
+    products are taken row by row (stacked matmul), so rows equal the scalar law's."""
 
     __test__ = False
     name = "test-lqr-batch"
+    batch = True
 
-    def reset_batch(self, n: int) -> None:
+    def reset(self, n: int = 1) -> None:
         self.n = n
 
-    def update_batch(self, t, x, omega):
-        w = self.model.omega_hover - x @ self.K.T
+    def update(self, t, x, omega):
+        w = self.model.omega_hover - (self.K @ x[:, :, None])[:, :, 0]
         c = np.clip(w, self.model.omega_min, self.model.omega_max)
-        return c, np.any(c != w, axis=1)
+        return BatchCommand(c, np.any(c != w, axis=1), {})
 
 
 CLASSES = {c.name: c for c in (TestLQR, TestBatchLQR)}
@@ -70,63 +75,47 @@ def _jobs(n: int = 6, seed: int = 3) -> list[sweep.Job]:
     return sweep.monte_carlo_jobs(["test-lqr", "test-lqr-batch"], n, seed, SHORT)
 
 
-def test_batch_is_the_same_closed_loop_as_simulate():
-    # Per-run controllers in one batch over different perturbed plants: the engine writes the
-    # same motor and aero ctrl and takes the same mj_step (inside mujoco.rollout) as
-    # simulate(), so trajectories agree bit for bit, not just to a tolerance.
-    jobs = [j for j in _jobs(4) if j.controller == "test-lqr"]
+def test_sweep_runs_are_the_runs_of_simulate():
+    # Scalar controllers (one copy per run) and a batch controller, over different drawn
+    # plants in one loop: every run is bit for bit what simulate() gives alone.
+    jobs = _jobs(3)
     results: list = []
-    rows = sweep.run_batch(jobs, factory, results=results)
-    sweep.run_batch(jobs[1:2], factory, results=results)  # a batch of one: the lean loop
-    jobs = jobs + jobs[1:2]
-    assert [r["job_id"] for r in rows] == [j.job_id for j in jobs[:4]]
+    rows = sweep.run_jobs(jobs, factory, results=results, keep="full")
+    assert [r["job_id"] for r in rows] == [j.job_id for j in jobs]
     for job, res in zip(jobs, results):
         assert res.scenario.perturbation != job.scenario.perturbation  # a drawn plant
-        ref = simulate(res.scenario, TestLQR(sweep.controllers_model(res.scenario)))
+        ref = simulate(res.scenario, factory(job.controller, controllers_model(res.scenario),
+                                             {}))
         assert res.status == ref.status == "ok"
-        np.testing.assert_array_equal(res.t, ref.t)
-        np.testing.assert_array_equal(res.x, ref.x)
-        np.testing.assert_array_equal(res.omega, ref.omega)
-        np.testing.assert_array_equal(res.omega_cmd, ref.omega_cmd)
-        np.testing.assert_array_equal(res.saturated, ref.saturated)
+        for f in ("t", "x", "omega", "omega_cmd", "saturated"):
+            np.testing.assert_array_equal(getattr(res, f), getattr(ref, f))
     # The plants really differ (else this test could not tell per-run models apart).
-    assert len({r.scenario.perturbation for r in results}) == len(jobs) - 1
-    assert not np.array_equal(results[0].x, results[1].x)
+    assert len({r.scenario.perturbation for r in results}) == 3
+    assert not np.array_equal(results[0].x, results[2].x)
+    # the batch law equals the scalar law row for row: same plants, same trajectories
+    for a, b in zip(results[0::2], results[1::2]):
+        np.testing.assert_array_equal(a.x, b.x)
 
 
-def test_hardware_and_fault_scenarios_run_through_simulate():
-    # The batched loop knows nothing of encoders, board delay or faults: a sweep over the
-    # realistic scenario must give exactly what simulate() gives (same seeded noise), for
-    # batches large enough to take the batched path too.
+def test_hardware_and_fault_scenarios_in_sweeps():
+    # Encoders, board delay and faults are the loop's, so a sweep over the realistic
+    # scenario gives exactly what simulate() gives (same seeded noise).
     from quadrig_mj.sim.scenarios import load_scenario
 
-    real = dataclasses.replace(load_scenario("realistic").scenario, duration_s=0.3)
-    assert not real.is_ideal
-    jobs = sweep.monte_carlo_jobs(["test-lqr"], sweep.MIN_BATCH + 1, 5, real)
+    from quadrig_mj.sim.faults import RotorFault
+
+    real = dataclasses.replace(load_scenario("rotor_loss").scenario, duration_s=0.3,
+                               faults=(RotorFault(3, 0.1, 0.5),))
+    jobs = sweep.monte_carlo_jobs(["test-lqr", "test-lqr-batch"], 3, 5, real)
     results: list = []
-    sweep.run_batch(jobs, factory, results=results)
-    for res in results:
-        ref = simulate(res.scenario, TestLQR(sweep.controllers_model(res.scenario)))
-        assert res.status == ref.status
+    sweep.run_jobs(jobs, factory, results=results, keep="full")
+    for job, res in zip(jobs, results):
+        ref = simulate(res.scenario, factory(job.controller, controllers_model(res.scenario),
+                                             {}))
+        assert res.status == ref.status and res.events == ref.events
         np.testing.assert_array_equal(res.x, ref.x)
+        np.testing.assert_array_equal(res.x_sensed, ref.x_sensed)
         np.testing.assert_array_equal(res.omega_cmd, ref.omega_cmd)
-
-
-def test_vectorized_controller_matches_per_run():
-    # The vectorized law computes the same products in one matrix product; BLAS may sum the
-    # six terms in another order, so commands can differ by a few ulp of ~225 rad/s
-    # (1e-13 relative); such differences stay at rounding level over 600 stable steps.
-    jobs = _jobs(3)
-    per = [j for j in jobs if j.controller == "test-lqr"]
-    vec = [j for j in jobs if j.controller == "test-lqr-batch"]
-    ra: list = []
-    rb: list = []
-    sweep.run_batch(per, factory, results=ra)
-    sweep.run_batch(vec, factory, results=rb)
-    for a, b in zip(ra, rb):
-        assert a.status == b.status == "ok"
-        np.testing.assert_allclose(b.x, a.x, rtol=0, atol=1e-10)
-        np.testing.assert_array_equal(b.saturated, a.saturated)
 
 
 def test_same_table_for_any_worker_count():
@@ -142,7 +131,9 @@ def test_same_table_for_any_worker_count():
 
 
 def _plants(jobs):
-    w = sweep._worker()
+    from quadrig_mj.studies import engine
+
+    w = engine._worker()
     return [w.plant(j)[0].perturbation for j in jobs]
 
 
@@ -164,7 +155,9 @@ def test_unphysical_draws_are_redrawn():
     # are counted in plant_draws.
     wide = sweep.PlantSpread.uniform(0.5)
     jobs = sweep.monte_carlo_jobs(["a"], 12, 5, SHORT, spread=wide)
-    draws = [sweep._worker().plant(j)[2][-1][1] for j in jobs]
+    from quadrig_mj.studies import engine
+
+    draws = [engine._worker().plant(j)[2][-1][1] for j in jobs]
     assert max(draws) > 1
     with pytest.raises(QuadrigError, match="no physical plant"):
         sweep.PlantSpread.uniform(1.0).draw(0, Perturbation(), lambda p: (_ for _ in ()).throw(
@@ -182,11 +175,9 @@ def test_grids_of_gains_and_of_initial_states():
         assert len(table.rows) == len(jobs) and all(key in r for r in table.rows)
         for job, row in zip(jobs, table.rows):
             ref = simulate(job.scenario, factory(job.controller,
-                                                 sweep.controllers_model(job.scenario),
+                                                 controllers_model(job.scenario),
                                                  dict(job.config)))
-            # Per-run stepping is bit-identical; the vectorized law of the initial-state
-            # grid may differ from update() by BLAS rounding (see above), ~1e-15 relative.
-            assert row["itse"] == pytest.approx(metrics_itse(ref), rel=1e-12)
+            assert row["itse"] == metrics_itse(ref)
     assert [r["q_angle"] for r in sweep.run_sweep(grid, workers=1, factory=factory).rows] == \
         [10.0, 10.0, 1000.0, 1000.0]
 
@@ -199,28 +190,27 @@ def metrics_itse(result) -> float:
 
 def test_early_stops_inside_a_batch():
     # A run carried into its 40 deg stop by an initial rate before the saturated rotors can
-    # brake it, next to two normal runs in one batch: each ends exactly where simulate()
-    # ends it. Then a batch whose controller fails (returns NaN) at 0.25 s.
+    # brake it, next to two normal runs in one loop: each ends exactly where simulate()
+    # ends it. Then a loop whose controller fails (returns NaN) at 0.25 s.
     fast = dataclasses.replace(SHORT, name="fast", initial_angles_rad=(0.6, 0.0, 0.0),
                                initial_rates_rad_s=(8.0, 0.0, 0.0))
     other = dataclasses.replace(SHORT, name="other", initial_angles_rad=(-0.2, 0.1, 0.0))
-    jobs = [sweep.Job(0, "test-lqr", fast), sweep.Job(2, "test-lqr", SHORT),
+    jobs = [sweep.Job(0, "test-lqr", fast), sweep.Job(2, "test-lqr-batch", SHORT),
             sweep.Job(3, "test-lqr", other)]
-    assert len(jobs) >= sweep.MIN_BATCH  # stepped as a batch
     results: list = []
-    rows = sweep.run_batch(jobs, factory, results=results)
+    rows = sweep.run_jobs(jobs, factory, results=results)
     for job, res in zip(jobs, results):
-        ref = simulate(job.scenario, TestLQR(sweep.controllers_model(job.scenario)))
+        ref = simulate(job.scenario, TestLQR(controllers_model(job.scenario)))
         assert res.status == ref.status and res.n == ref.n
         np.testing.assert_array_equal(res.x, ref.x)
     assert results[0].status == "limit-hit" and results[1].n == 600
     assert rows[0]["physics_steps"] == results[0].n < 600
     nan = [sweep.Job(i, "test-lqr", sc, config=sweep.Job.freeze({"nan_at_s": 0.25}))
            for i, sc in enumerate((SHORT, other, fast))]
-    r_nan = sweep.run_batch(nan, factory)
+    r_nan = sweep.run_jobs(nan, factory)
     assert [r["status"] for r in r_nan] == ["diverged", "diverged", "limit-hit"]
     assert [r["physics_steps"] for r in r_nan[:2]] == [250, 250]
-    (single,) = sweep.run_batch(nan[:1], factory)  # the single-run loop agrees
+    (single,) = sweep.run_jobs(nan[:1], factory)  # alone: the same row
     assert single == r_nan[0]
     assert sweep.failed(rows[0]) and sweep.failed(r_nan[0])
     # 0.6 s is too short to settle within 0.01 rad, but the run is ok and on its way.

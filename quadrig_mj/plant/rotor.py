@@ -23,8 +23,31 @@ import numpy as np
 from quadrig_mj.plant.model import Rig
 
 
+def motor_ctrl(omega_cmd: np.ndarray, ff: float) -> np.ndarray:
+    """Speed-servo ctrl for rotor-speed commands [rad/s] (any shape): the command plus the
+    drag feed-forward ``ff * Omega^2`` (``ff = d / kv``) the servo would otherwise lose."""
+    return omega_cmd + ff * omega_cmd * omega_cmd
+
+
+def aero_ctrl(omega: np.ndarray, scale: np.ndarray | None = None,
+              out: np.ndarray | None = None) -> np.ndarray:
+    """Aero actuators' ctrl from the actual rotor speeds [rad/s] (any shape): ``Omega^2``,
+    times each rotor's remaining share of thrust and drag ``scale`` (faults) if given."""
+    out = np.square(omega, out=out)
+    if scale is not None:
+        np.multiply(out, scale, out=out)
+    return out
+
+
+def thrust_N(gear_b: np.ndarray, omega: np.ndarray,
+             scale: np.ndarray | None = None) -> np.ndarray:
+    """Thrust of each rotor [N]: the aero gear ``b`` times its ctrl (:func:`aero_ctrl`)."""
+    return gear_b * aero_ctrl(np.asarray(omega, dtype=float), scale)
+
+
 class RotorDrive:
-    """Drives one ``MjData`` of a rig: set rotor-speed commands, step the physics.
+    """Drives one ``MjData`` of a rig with the rotor laws above (tools and tests that step a
+    single ``MjData`` by hand; closed-loop runs use :mod:`quadrig_mj.sim.loop`).
 
     Holds numpy views onto the data's buffers, so it is cheap to call every step.
     """
@@ -51,7 +74,7 @@ class RotorDrive:
         """Set the rotor-speed command [rad/s]; returns the command after the rig's limits."""
         w = np.clip(np.asarray(omega_cmd, dtype=float), self.omega_min, self.omega_max)
         self.command_applied = w
-        ctrl = w + self._ff * w * w
+        ctrl = motor_ctrl(w, self._ff)
         if self._contiguous:
             self._motor_ctrl[:] = ctrl
         else:
@@ -61,23 +84,17 @@ class RotorDrive:
     def apply_aero(self) -> None:
         """Write ``Omega^2`` of the actual propeller speeds into the aero actuators."""
         if self._contiguous:
-            np.square(self._omega, out=self._aero_ctrl)
+            aero_ctrl(self._omega, out=self._aero_ctrl)
         else:
-            self.data.ctrl[self.rig.aero] = self.data.qvel[self.rig.prop_dof] ** 2
+            self.data.ctrl[self.rig.aero] = aero_ctrl(self.data.qvel[self.rig.prop_dof])
 
     def step(self, nstep: int = 1) -> None:
         """Advance ``nstep`` physics steps, updating thrust and drag before each."""
         m, d = self.model, self.data
         step = mujoco.mj_step
-        if self._contiguous:
-            om, ac, sq = self._omega, self._aero_ctrl, np.square
-            for _ in range(nstep):
-                sq(om, out=ac)
-                step(m, d)
-        else:
-            for _ in range(nstep):
-                self.apply_aero()
-                step(m, d)
+        for _ in range(nstep):
+            self.apply_aero()
+            step(m, d)
 
     def omega(self) -> np.ndarray:
         """Actual rotor speeds [rad/s] (a copy)."""
@@ -85,5 +102,5 @@ class RotorDrive:
 
     def thrusts(self) -> np.ndarray:
         """Thrust of each rotor [N] from the actual speeds (b_i Omega_i^2)."""
-        gear_b = self.model.actuator_gear[self.rig.aero, 2]
-        return gear_b * self.data.qvel[self.rig.prop_dof] ** 2
+        return thrust_N(self.model.actuator_gear[self.rig.aero, 2],
+                        self.data.qvel[self.rig.prop_dof])

@@ -533,7 +533,7 @@ class Recorder:
         self._run = run
 
     def step(self, run: Any, k: int) -> None:
-        self._qpos[k] = run.data.qpos
+        self._qpos[k] = run.qpos
         self._k = k
         if k + 1 - self._emitted >= self._flush_every:
             self._emit(run, k + 1)
@@ -542,7 +542,7 @@ class Recorder:
     def finish(self, run: Any, result: Any) -> None:
         n = result.n
         self._k = n - 1
-        self._qpos[n] = run.data.qpos
+        self._qpos[n] = run.qpos
         self._emit(run, n, final=True)
         metrics: Mapping[str, float] = {}
         if self.metrics is not None:

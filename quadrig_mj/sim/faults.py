@@ -4,7 +4,7 @@ Each fault acts from the first control sample at or after its ``time_s`` (the lo
 resolution is the control period):
 
 * :class:`RotorFault` -- rotor ``rotor`` keeps only ``1 - thrust_loss`` of its thrust (and
-  of its drag torque) from then on (:class:`quadrig_mj.sim.hardware.FaultableDrive`).
+  of its drag torque) from then on (the rotor law's thrust share, :func:`quadrig_mj.plant.rotor.aero_ctrl`).
 * :class:`SensorDropout` -- the encoder of one angle stops counting for ``duration_s``:
   its reading is frozen at the last value (an estimated rate then reads 0, an ideal
   rate keeps its last value), then counts again from the true angle.
@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, Union
 
@@ -155,52 +156,83 @@ def fault_from_dict(d: Any, where: str = "fault") -> Fault:
     return from_table(cls, d, f"{where} (kind {kind})")
 
 
-class FaultSchedule:
-    """Applies a scenario's faults to one run, sample by sample."""
+class FaultPlan:
+    """A batch's faults, applied at control samples: thrust shares, frozen encoders, torques.
 
-    def __init__(self, faults: tuple[Fault, ...]) -> None:
-        self.faults = tuple(faults)
-        self._started = [False] * len(self.faults)
-        self._ended = [False] * len(self.faults)
-        self.frozen = np.zeros(3, dtype=bool)
-        self.events: list[tuple[float, str]] = []
+    Each fault of run i acts from the first sample ``k`` with ``k * period >= time_s - eps``
+    (and ends likewise at ``time_s + duration_s``), so the plan is a table of events by
+    sample, worked through in O(1) per sample without events.
+
+    Attributes
+    ----------
+    thrust_scale:
+        (N, 4) each rotor's remaining share of thrust and drag (1 = intact).
+    frozen:
+        (N, 3) bool, angles whose encoder has dropped out; ``None`` while no run ever has one.
+    torque:
+        (N, 3) torque [N m] (world axes) on each run's frame.
+    events:
+        Per run, (time [s], text) of faults starting and ending.
+    """
+
+    def __init__(self, faults: Sequence[tuple[Fault, ...]], period_s: float, eps_s: float,
+                 n_samples: Sequence[int]) -> None:
+        n = len(faults)
+        self.thrust_scale = np.ones((n, 4))
+        self._dropouts = np.zeros((n, 3), dtype=int)
+        self.frozen: np.ndarray | None = None
+        self.torque = np.zeros((n, 3))
+        self.events: list[list[tuple[float, str]]] = [[] for _ in range(n)]
+        self.has_rotor_faults = any(isinstance(f, RotorFault) for fs in faults for f in fs)
+        self.has_dropouts = any(isinstance(f, SensorDropout) for fs in faults for f in fs)
+        if self.has_dropouts:
+            self.frozen = np.zeros((n, 3), dtype=bool)
+        self._due: dict[int, list[tuple[int, Fault, bool]]] = {}
+
+        def first_sample(t_s: float) -> int:
+            k = max(0, math.ceil((t_s - eps_s) / period_s) - 1)
+            while k * period_s < t_s - eps_s:
+                k += 1
+            return k
+
+        for i, fs in enumerate(faults):
+            for f in fs:
+                k = first_sample(f.start_s)
+                if k < n_samples[i]:
+                    self._due.setdefault(k, []).append((i, f, True))
+                if not isinstance(f, RotorFault) and math.isfinite(f.end_s):
+                    k = first_sample(f.end_s)
+                    if k < n_samples[i]:
+                        self._due.setdefault(k, []).append((i, f, False))
+        for lst in self._due.values():  # starts before ends at one sample, as listed
+            lst.sort(key=lambda e: (not e[2], e[0]))
 
     @property
-    def last_event_s(self) -> float:
-        """When the last fault starts or ends (0 without faults) [s]."""
-        ends = [f.end_s if math.isfinite(f.end_s) else f.start_s for f in self.faults]
-        return max(ends, default=0.0)
+    def any(self) -> bool:
+        return bool(self._due)
 
-    def apply(self, t: float, drive: Any, data: Any, frame_body: int, eps: float) -> bool:
-        """Start and stop faults due at time ``t`` (with tolerance ``eps`` [s]); True if
-        any did."""
-        n_events = len(self.events)
-        for i, f in enumerate(self.faults):
-            if not self._started[i] and t >= f.start_s - eps:
-                self._started[i] = True
-                if isinstance(f, RotorFault):
-                    drive.set_thrust_scale(f.rotor, 1.0 - f.thrust_loss)
-                    self.events.append((t, f"rotor {f.rotor} loses {f.thrust_loss:g} of its "
-                                           "thrust"))
-                elif isinstance(f, SensorDropout):
-                    self.frozen[f.index] = True
-                    self.events.append((t, f"{f.joint} encoder drops out"))
-                elif isinstance(f, TorqueDisturbance):
-                    data.xfrc_applied[frame_body, 3:6] += np.asarray(f.torque_Nm, dtype=float)
-                    self.events.append((t, f"torque {list(f.torque_Nm)} N m on the frame"))
-            if (self._started[i] and not self._ended[i] and not isinstance(f, RotorFault)
-                    and t >= f.end_s - eps):
-                self._ended[i] = True
-                if isinstance(f, SensorDropout):
-                    self.frozen[f.index] = any(
-                        isinstance(g, SensorDropout) and g.index == f.index
-                        and self._started[j] and not self._ended[j]
-                        for j, g in enumerate(self.faults))
-                    self.events.append((t, f"{f.joint} encoder counts again"))
-                elif isinstance(f, TorqueDisturbance):
-                    data.xfrc_applied[frame_body, 3:6] -= np.asarray(f.torque_Nm, dtype=float)
-                    self.events.append((t, "torque removed"))
-        return len(self.events) > n_events
+    def apply(self, k: int, t: float) -> np.ndarray | None:
+        """Start and stop the faults due at sample ``k`` (time ``t`` [s]); returns the runs
+        whose faults changed (or None)."""
+        due = self._due.get(k)
+        if not due:
+            return None
+        for i, f, start in due:
+            if isinstance(f, RotorFault):
+                self.thrust_scale[i, f.rotor - 1] = 1.0 - f.thrust_loss
+                self.events[i].append((t, f"rotor {f.rotor} loses {f.thrust_loss:g} of its "
+                                          "thrust"))
+            elif isinstance(f, SensorDropout):
+                self._dropouts[i, f.index] += 1 if start else -1
+                self.frozen[i, f.index] = self._dropouts[i, f.index] > 0  # type: ignore[index]
+                self.events[i].append((t, f"{f.joint} encoder drops out" if start
+                                       else f"{f.joint} encoder counts again"))
+            elif isinstance(f, TorqueDisturbance):
+                tq = np.asarray(f.torque_Nm, dtype=float)
+                self.torque[i] = self.torque[i] + tq if start else self.torque[i] - tq
+                self.events[i].append((t, f"torque {list(f.torque_Nm)} N m on the frame"
+                                       if start else "torque removed"))
+        return np.unique([i for i, _, _ in due])
 
 
 @dataclass(frozen=True)

@@ -41,6 +41,10 @@ Actuation (:class:`Actuators`)
       sample k + 1 (computation and I/O time of the board); before the first computed
       command the motors hold the hover speed the run starts at. The sampled loop
       itself (zero-order hold over the control period) is :mod:`quadrig_mj.sim.loop`'s.
+
+Both models work on N runs at once (:class:`Sensors`, :class:`Actuators`), each run with
+its own configuration and its own seeded noise; a run's numbers never depend on the
+others, and a model a run switches off costs it nothing but a masked copy.
     * **Motor lag**: first-order, time constant from the MJCF's custom numeric
       ``motor_time_constant_s`` (:func:`quadrig_mj.plant.model.load_rig` ``motor_lag=True``);
       a scenario switches it on with ``motor_lag``.
@@ -53,16 +57,13 @@ board's does, whatever the physics timestep.
 from __future__ import annotations
 
 import math
-from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
-import mujoco
 import numpy as np
 
 from quadrig_mj.errors import QuadrigError
-from quadrig_mj.plant.model import Rig
-from quadrig_mj.plant.rotor import RotorDrive
 
 #: Accepted values of :attr:`HardwareConfig.rates`.
 RATE_SOURCES = ("ideal", "estimated")
@@ -170,134 +171,139 @@ class HardwareConfig:
 
 
 class Sensors:
-    """What the board reads each control sample: angles, rate estimates, rotor speeds.
+    """What the board reads each control sample, for N runs: angles, rates, rotor speeds.
 
     Parameters
     ----------
-    config:
-        The sensor models.
+    configs:
+        One sensor model per run.
     period_s:
-        Control (sampling) period T [s].
-    rng:
-        The run's own seeded generator (noise).
+        Control (sampling) period T [s], common to the runs.
+    rngs:
+        One seeded generator per run (noise), or ``None`` for runs without noise.
+    n_samples:
+        Control samples each run will take (noise is drawn up front, run by run, so that a
+        run's noise is the same alone as beside any other runs).
     """
 
-    def __init__(self, config: HardwareConfig, period_s: float,
-                 rng: np.random.Generator) -> None:
-        self.config = config
+    def __init__(self, configs: Sequence[HardwareConfig], period_s: float,
+                 rngs: Sequence[np.random.Generator | None], n_samples: int) -> None:
+        n = len(configs)
+        self.n = n
         self.period_s = period_s
-        self.rng = rng
-        self.q = config.angle_resolution_rad
-        tau = config.rate_filter_time_constant_s
-        self.alpha = 1.0 if tau == 0 else -math.expm1(-period_s / tau)
-        self._angles: np.ndarray | None = None  # last sensed angles (rad)
-        self._rates = np.zeros(3)
+        self.q = np.array([c.angle_resolution_rad for c in configs])
+        self.quantized = self.q > 0
+        self._q_safe = np.where(self.quantized, self.q, 1.0)
+        taus = [c.rate_filter_time_constant_s for c in configs]
+        self.alpha = np.array([1.0 if tau == 0 else -math.expm1(-period_s / tau) for tau in taus])
+        self.estimated = np.array([c.rates == "estimated" for c in configs])
+        self.commanded = np.array([c.rotor_speed_feedback == "commanded" for c in configs])
+        #: whether any run needs the models at all (else the state passes through untouched)
+        self.ideal = all(c.ideal_sensing for c in configs)
+        self.angle_noise = self.rotor_noise = None
+        if any(c.angle_noise_std_rad > 0 for c in configs):
+            # row 0: the reading before the run (reset); row k + 1: sample k
+            self.angle_noise = np.zeros((n_samples + 1, n, 3))
+        if any(c.rotor_speed_noise_std_rad_s > 0 and c.rotor_speed_feedback == "measured"
+               for c in configs):
+            self.rotor_noise = np.zeros((n_samples, n, 4))
+        for i, (c, rng) in enumerate(zip(configs, rngs)):
+            if c.angle_noise_std_rad > 0:
+                self.angle_noise[:, i] = rng.normal(0.0, c.angle_noise_std_rad,
+                                                    (n_samples + 1, 3))
+            if self.rotor_noise is not None and c.rotor_speed_feedback == "measured" \
+                    and c.rotor_speed_noise_std_rad_s > 0:
+                self.rotor_noise[:, i] = rng.normal(0.0, c.rotor_speed_noise_std_rad_s,
+                                                    (n_samples, 4))
+        self._angles = np.zeros((n, 3))  # last sensed angles [rad]
+        self._rates = np.zeros((n, 3))   # last sensed (or estimated) rates [rad/s]
 
-    def reset(self, x0: np.ndarray) -> None:
-        """Start the estimator as if it had been running at state ``x0`` before t = 0."""
-        self._angles = self._read_angles(np.asarray(x0[:3], dtype=float))
-        self._rates = np.array(x0[3:6], dtype=float)
-
-    def _read_angles(self, angles: np.ndarray) -> np.ndarray:
-        c = self.config
+    def _read_angles(self, angles: np.ndarray, row: int) -> np.ndarray:
         a = angles
-        if c.angle_noise_std_rad > 0:
-            a = a + self.rng.normal(0.0, c.angle_noise_std_rad, 3)
-        if self.q > 0:
-            a = np.floor(a / self.q) * self.q
+        if self.angle_noise is not None:
+            a = a + self.angle_noise[row]
+        if self.quantized.any():
+            a = np.where(self.quantized[:, None],
+                         np.floor(a / self._q_safe[:, None]) * self._q_safe[:, None], a)
         return a
 
-    def measure(self, x: np.ndarray, omega: np.ndarray, omega_sent: np.ndarray,
-                frozen: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """One sample: true state ``x`` and rotor speeds -> what the controller sees.
+    def reset(self, x0: np.ndarray) -> None:
+        """Start the estimators as if they had been running at states ``x0`` (N, 6)."""
+        self._angles = self._read_angles(np.asarray(x0[:, :3], dtype=float), 0)
+        self._rates = np.array(x0[:, 3:6], dtype=float)
 
-        ``omega_sent`` is the command the motors are getting [rad/s]; ``frozen`` marks
-        angles whose encoder signal has dropped out (the reading keeps its last value).
+    def measure(self, k: int, x: np.ndarray, omega: np.ndarray, omega_sent: np.ndarray,
+                frozen: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Sample ``k``: true states ``x`` (N, 6) and rotor speeds (N, 4) -> what the
+        controllers see.
+
+        ``omega_sent`` (N, 4) is the command the motors are getting [rad/s]; ``frozen``
+        (N, 3) marks angles whose encoder signal has dropped out (the reading keeps its
+        last value).
         """
-        c = self.config
-        if self._angles is None:
-            self.reset(x)
+        if self.ideal and frozen is None:
+            return x, omega
         prev = self._angles
-        angles = self._read_angles(x[:3])
-        if frozen is not None and frozen.any():
+        angles = self._read_angles(x[:, :3], k + 1)
+        if frozen is not None:
             angles = np.where(frozen, prev, angles)
-        if c.rates == "estimated":
-            raw = (angles - prev) / self.period_s
-            self._rates = self._rates + self.alpha * (raw - self._rates)
-            rates = self._rates
-        else:
-            rates = np.asarray(x[3:6], dtype=float)
-            if frozen is not None and frozen.any():
-                rates = np.where(frozen, self._rates, rates)
-            self._rates = rates
-        self._angles = angles
-        if c.rotor_speed_feedback == "commanded":
-            om = np.array(omega_sent, dtype=float)
-        else:
-            om = np.array(omega, dtype=float)
-            if c.rotor_speed_noise_std_rad_s > 0:
-                om = om + self.rng.normal(0.0, c.rotor_speed_noise_std_rad_s, 4)
-        return np.concatenate([angles, rates]), om
+        raw = (angles - prev) / self.period_s
+        est = self._rates + self.alpha[:, None] * (raw - self._rates)
+        ideal_rates = x[:, 3:6] if frozen is None else np.where(frozen, self._rates, x[:, 3:6])
+        rates = np.where(self.estimated[:, None], est, ideal_rates)
+        self._rates, self._angles = rates, angles
+        om = omega if self.rotor_noise is None else omega + self.rotor_noise[k]
+        om = np.where(self.commanded[:, None], omega_sent, om)
+        return np.concatenate([angles, rates], axis=1), om
 
 
 class Actuators:
-    """From the controller's rotor-speed command to what the motors get this sample."""
+    """From the controllers' rotor-speed commands to what the motors get, for N runs.
 
-    def __init__(self, config: HardwareConfig, omega_min: float, omega_max: float,
-                 omega_initial: np.ndarray) -> None:
-        self.config = config
-        self.omega_min, self.omega_max = omega_min, omega_max
-        n = config.command_levels
-        self.step = None if n is None else (omega_max - omega_min) / n
-        self._queue: deque[np.ndarray] = deque(
-            [np.array(omega_initial, dtype=float)] * config.command_delay_samples)
-
-    def quantize(self, omega: np.ndarray) -> np.ndarray:
-        """Clip to the rig's limits, then round to the nearest command level [rad/s]."""
-        w = np.clip(np.asarray(omega, dtype=float), self.omega_min, self.omega_max)
-        if self.step is not None:
-            w = self.omega_min + np.round((w - self.omega_min) / self.step) * self.step
-            w = np.clip(w, self.omega_min, self.omega_max)
-        return w
-
-    def delay(self, omega: np.ndarray) -> np.ndarray:
-        """Queue this sample's command; return the one due now."""
-        if not self._queue:
-            return omega
-        self._queue.append(omega)
-        return self._queue.popleft()
-
-
-class FaultableDrive(RotorDrive):
-    """:class:`RotorDrive` whose rotors can lose a share of their thrust (and drag).
-
-    ``thrust_scale[i]`` multiplies rotor i's aerodynamic ctrl ``Omega_i^2``, so its thrust
-    ``b Omega^2`` and drag torque ``d Omega^2`` both scale: a damaged propeller sheds lift
-    and drag together (blade-element theory makes both proportional to the blade area).
-    The compiled model is not touched, so a rig shared between runs stays intact.
+    Parameters
+    ----------
+    configs:
+        One board model per run.
+    omega_min, omega_max:
+        Rotor-speed limits per run (N,) [rad/s] (the motors' ctrlrange).
+    omega_initial:
+        What the motors hold before the first computed command (N, 4) [rad/s].
+    n_samples:
+        Control samples the runs will take.
     """
 
-    def __init__(self, rig: Rig, data: Any) -> None:
-        super().__init__(rig, data)
-        self.thrust_scale = np.ones(4)
-        self._scaled = False
+    def __init__(self, configs: Sequence[HardwareConfig], omega_min: np.ndarray,
+                 omega_max: np.ndarray, omega_initial: np.ndarray, n_samples: int) -> None:
+        n = len(configs)
+        self.lo = np.asarray(omega_min, dtype=float).reshape(n, 1)
+        self.hi = np.asarray(omega_max, dtype=float).reshape(n, 1)
+        levels = [c.command_levels for c in configs]
+        self.leveled = np.array([v is not None for v in levels])
+        self.any_leveled = bool(self.leveled.any())
+        self.step = np.array([(hi - lo) / v if v is not None else 1.0
+                              for v, lo, hi in zip(levels, self.lo[:, 0], self.hi[:, 0])])[:, None]
+        self.delay_samples = np.array([c.command_delay_samples for c in configs])
+        self.omega_initial = np.array(omega_initial, dtype=float)
+        self._rows = np.arange(n)
+        # commands as quantized, by sample: what a delayed run's motors get later
+        self._sent = (np.zeros((n_samples, n, 4)) if self.delay_samples.any() else None)
 
-    def set_thrust_scale(self, rotor: int, scale: float) -> None:
-        """Scale rotor ``rotor`` (1..4)'s thrust and drag from now on."""
-        self.thrust_scale[rotor - 1] = scale
-        self._scaled = not np.all(self.thrust_scale == 1.0)
+    def quantize(self, omega: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Clip commands (N, 4) to the rig's limits, then round each to the nearest command
+        level [rad/s]; returns them and (N,) whether the limits cut a command."""
+        w = np.clip(omega, self.lo, self.hi)
+        clipped = (w != omega).any(axis=1)
+        if self.any_leveled:
+            q = self.lo + np.round((w - self.lo) / self.step) * self.step
+            q = np.clip(q, self.lo, self.hi)
+            w = np.where(self.leveled[:, None], q, w)
+        return w, clipped
 
-    def apply_aero(self) -> None:
-        if not self._scaled:
-            return super().apply_aero()
-        self.data.ctrl[self.rig.aero] = self.thrust_scale * self.data.qvel[self.rig.prop_dof] ** 2
-
-    def step(self, nstep: int = 1) -> None:
-        if not self._scaled:
-            return super().step(nstep)
-        for _ in range(nstep):
-            self.apply_aero()
-            mujoco.mj_step(self.model, self.data)
-
-    def thrusts(self) -> np.ndarray:
-        return super().thrusts() * self.thrust_scale
+    def delay(self, k: int, omega: np.ndarray) -> np.ndarray:
+        """Record sample ``k``'s commands (N, 4); return those due at the motors now."""
+        if self._sent is None:
+            return omega
+        self._sent[k] = omega
+        src = k - self.delay_samples
+        due = self._sent[np.maximum(src, 0), self._rows]
+        return np.where((src >= 0)[:, None], due, self.omega_initial)

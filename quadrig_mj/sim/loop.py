@@ -1,31 +1,30 @@
-"""The closed-loop simulation: a scenario, a controller, the MuJoCo rig, arrays out.
+"""The closed loop, written once: N >= 1 runs stepped in lockstep on ``mujoco.batch``.
 
-One control step: read the frame state and rotor speeds through the rig's sensors, ask
-the controller for rotor speeds, pass them through the board's actuation (limits,
-command resolution, delay), then run ``control_period / timestep`` physics steps with
-the rotor model updating thrust and drag before every one (zero-order hold). With the
-default :class:`~quadrig_mj.sim.hardware.HardwareConfig` the sensors and the board are ideal
-(the paper's setting); faults (:mod:`quadrig_mj.sim.faults`) are applied at control samples.
+One control step of every active run: apply the faults due at this sample, read the frame
+state and rotor speeds, pass them through the sensor models, ask each run's controller for
+rotor speeds (runs sharing a controller object are one call with their rows stacked),
+pass the commands through the board (limits, command resolution, delay), then run
+``control_period / timestep`` physics steps with the rotor law writing thrust and drag
+before every one (zero-order hold), and classify the new state. :func:`simulate` is a
+batch of one; :func:`run_batch` is the batch; :class:`Loop` is the same loop driven from
+outside (the dm_env and gym environments, whose agent is the controller).
 
-Exit statuses of a run (:attr:`Result.status`):
+Each law is applied here once, vectorized over the runs: the rotor law
+(:mod:`quadrig_mj.plant.rotor`), sensors and board (:mod:`quadrig_mj.sim.hardware`),
+faults (:mod:`quadrig_mj.sim.faults`) and the statuses (:mod:`quadrig_mj.sim.scenario`).
+A run's numbers never depend on the other runs of its batch: every operation is row-wise,
+and ``mujoco.batch`` is bit-identical to a serial loop at any thread count, so a run gives
+the same status, trajectory and metrics alone as inside any batch of other plants and
+controllers (tested). Runs end independently; an ended run is no longer stepped.
 
-``ok``
-    ran for the scenario's whole duration.
-``diverged``
-    a non-finite state or command, a MuJoCo warning (MuJoCo resets the data itself after
-    a bad acceleration; the loop sees the clock jump back) or a controller that raised an
-    arithmetic or linear-algebra error.
-``limit-hit``
-    an angle reached its joint stop (tilt +/-40 deg, yaw +/-180 deg) with
-    ``stops = "end"``. With ``stops = "hold"`` the joint limit catches the frame (MuJoCo's
-    limit constraint, the rig's mechanical stop) and the run goes on.
-``saturated``
-    the command was cut by the rotor-speed limits at every control sample for longer than
-    the scenario's ``max_saturation_s`` (the rig has lost control authority; a supervisor
-    on the real rig would stop it). Off unless a scenario sets it.
-Whatever the status, the arrays up to the stop are kept and every observer's ``finish``
-is called, so a recorder loses nothing. An exception (Ctrl-C included) propagates
-without ``finish``: a recorder used as a context manager closes its file then.
+Whatever the status, the arrays up to the stop are kept and every observer's ``finish`` is
+called, so a recorder loses nothing. An exception (Ctrl-C included) propagates without
+``finish``: a recorder used as a context manager closes its file then.
+
+MuJoCo's own warnings are not visible through ``mujoco.batch``; the loop detects what they
+stand for: a state beyond MuJoCo's threshold for a huge value (``mjMAXVAL`` = 1e10, after
+which MuJoCo would reset the data), a data reset (the clock jumping back), and a command or
+aerodynamic ctrl that is not finite or beyond that threshold (which MuJoCo would zero).
 """
 
 from __future__ import annotations
@@ -36,142 +35,24 @@ from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 import mujoco
+import mujoco.batch
 import numpy as np
 
+from quadrig_controllers.base import as_batch
 from quadrig_mj.errors import QuadrigError
-from quadrig_mj.sim.faults import Fault, FaultSchedule, Recovery, RotorFault, SensorDropout, TorqueDisturbance
-from quadrig_mj.sim.hardware import Actuators, FaultableDrive, HardwareConfig, Sensors
-from quadrig_mj.plant.model import Perturbation, Rig, load_rig
+from quadrig_mj.plant.model import Rig
+from quadrig_mj.plant.rotor import aero_ctrl, motor_ctrl
+from quadrig_mj.sim.faults import FaultPlan
+from quadrig_mj.sim.hardware import Actuators, Sensors
+from quadrig_mj.sim.scenario import (DIVERGED, LIMIT_HIT, OK, SATURATED, STATUSES,  # noqa: F401
+                                     STOP_MODES, Scenario)
 
-#: Exit statuses of a run.
-OK, DIVERGED, LIMIT_HIT, SATURATED = "ok", "diverged", "limit-hit", "saturated"
-STATUSES = (OK, DIVERGED, LIMIT_HIT, SATURATED)
-#: Accepted values of :attr:`Scenario.stops`.
-STOP_MODES = ("end", "hold")
+#: MuJoCo's threshold for a huge value (``mjMAXVAL``): beyond it mj_step warns and resets.
+MAX_VALUE = 1e10
 
-
-@dataclass(frozen=True)
-class Scenario:
-    """Everything that defines one run except the controller.
-
-    ``initial_angles_rad`` is (phi, theta, psi); the run starts at hover rotor speed with
-    ``initial_rates_rad_s`` = (phi_dot, theta_dot, psi_dot). ``perturbation`` makes the plant
-    differ from the controllers' (nominal) model. ``timestep_s=None`` keeps the model's.
-
-    Realism and faults (defaults: the ideal rig of the paper): ``hardware`` models the
-    sensors and the board (:class:`~quadrig_mj.sim.hardware.HardwareConfig`), ``faults`` are
-    injected at stated times, ``stops`` says what reaching a joint stop does ("end" the
-    run or "hold" the frame), ``max_saturation_s`` [s] ends a run whose command stays cut
-    by the limits that long (``None``: never), ``seed`` seeds the run's own random
-    generator (sensor noise), ``recovery`` decides whether a run recovered.
-    """
-
-    name: str = "nominal"
-    initial_angles_rad: tuple[float, float, float] = (0.5, 0.3, -0.2)
-    initial_rates_rad_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    duration_s: float = 10.0
-    timestep_s: float | None = None
-    control_period_s: float = 0.001
-    perturbation: Perturbation = field(default_factory=Perturbation)
-    motor_lag: bool = False
-    model_path: str | None = None
-    description: str = ""
-    hardware: HardwareConfig = field(default_factory=HardwareConfig)
-    faults: tuple[Fault, ...] = ()
-    stops: str = "end"
-    max_saturation_s: float | None = None
-    seed: int = 0
-    recovery: Recovery = field(default_factory=Recovery)
-
-    def __post_init__(self) -> None:
-        def finite_pos(name: str, v: Any) -> None:
-            if not (isinstance(v, (int, float)) and not isinstance(v, bool)
-                    and math.isfinite(v) and v > 0):
-                raise QuadrigError(f"scenario {self.name}: {name} = {v!r} must be a finite "
-                                   "number > 0")
-
-        finite_pos("duration_s", self.duration_s)
-        finite_pos("control_period_s", self.control_period_s)
-        if self.timestep_s is not None:
-            finite_pos("timestep_s", self.timestep_s)
-        for name, vec in (("initial_angles_rad", self.initial_angles_rad),
-                          ("initial_rates_rad_s", self.initial_rates_rad_s)):
-            if len(vec) != 3 or not all(isinstance(v, (int, float)) and not isinstance(v, bool)
-                                        and math.isfinite(v) for v in vec):
-                raise QuadrigError(f"scenario {self.name}: {name} = {list(vec)!r} needs three "
-                                   "finite numbers")
-        if self.control_period_s > self.duration_s:
-            raise QuadrigError(f"scenario {self.name}: control_period_s = "
-                               f"{self.control_period_s} exceeds duration_s = {self.duration_s}")
-        if not isinstance(self.hardware, HardwareConfig):
-            raise QuadrigError(f"scenario {self.name}: hardware = {self.hardware!r} must be a "
-                               "HardwareConfig")
-        if not isinstance(self.recovery, Recovery):
-            raise QuadrigError(f"scenario {self.name}: recovery = {self.recovery!r} must be a "
-                               "Recovery")
-        if not isinstance(self.faults, tuple):
-            raise QuadrigError(f"scenario {self.name}: faults = {self.faults!r} must be a tuple")
-        for f in self.faults:
-            if not isinstance(f, (RotorFault, SensorDropout, TorqueDisturbance)):
-                raise QuadrigError(f"scenario {self.name}: {f!r} is not a fault")
-            if f.start_s >= self.duration_s:
-                raise QuadrigError(f"scenario {self.name}: fault time_s = {f.start_s} is not "
-                                   f"before the end of the run (duration_s = {self.duration_s})")
-        if self.stops not in STOP_MODES:
-            raise QuadrigError(f"scenario {self.name}: stops = {self.stops!r} must be one of "
-                               f"{', '.join(STOP_MODES)}")
-        if self.max_saturation_s is not None:
-            finite_pos("max_saturation_s", self.max_saturation_s)
-        if not (isinstance(self.seed, int) and not isinstance(self.seed, bool)
-                and self.seed >= 0):
-            raise QuadrigError(f"scenario {self.name}: seed = {self.seed!r} must be an "
-                               "integer >= 0")
-
-    @property
-    def is_ideal(self) -> bool:
-        """True for the paper's loop: ideal sensors and board, no faults, a stop ends the
-        run, no saturation limit. Engines that re-implement :func:`simulate` (batched
-        sweeps) must run any other scenario through :func:`simulate` itself."""
-        return (self.hardware.is_ideal and not self.faults and self.stops == "end"
-                and self.max_saturation_s is None)
-
-    @property
-    def rng_seed(self) -> int | None:
-        """``seed`` if the run draws random numbers (sensor noise), else None."""
-        hw = self.hardware
-        noisy = hw.angle_noise_std_rad > 0 or (hw.rotor_speed_noise_std_rad_s > 0
-                                               and hw.rotor_speed_feedback == "measured")
-        return self.seed if noisy else None
-
-    def substeps(self, timestep: float) -> int:
-        """Physics steps per control step; the period must be a whole multiple."""
-        n = self.control_period_s / timestep
-        k = round(n)
-        if k < 1 or abs(n - k) > 1e-9 * max(1.0, n):
-            raise QuadrigError(f"scenario {self.name}: control_period_s = {self.control_period_s}"
-                               f" is not a whole multiple of the timestep {timestep}")
-        return k
-
-    def control_steps(self) -> int:
-        n = self.duration_s / self.control_period_s
-        k = round(n)
-        if abs(n - k) > 1e-9 * max(1.0, n):
-            raise QuadrigError(f"scenario {self.name}: duration_s = {self.duration_s} is not a "
-                               f"whole multiple of control_period_s = {self.control_period_s}")
-        return k
-
-    def build_rig(self) -> Rig:
-        """The plant: the model file with this scenario's perturbation and motor lag."""
-        rig = load_rig(self.model_path, motor_lag=self.motor_lag,
-                       perturbation=self.perturbation)
-        if self.timestep_s is not None:
-            rig.model.opt.timestep = self.timestep_s
-        for name, a in zip(("phi", "theta", "psi"), self.initial_angles_rad):
-            lo, hi = rig.joint_range(name)
-            if not (lo < a < hi):
-                raise QuadrigError(f"scenario {self.name}: initial {name} = {a} rad is outside "
-                                   f"the joint range ({lo:.4f}, {hi:.4f}) rad")
-        return rig
+#: Which optional histories a loop keeps: ``"full"`` (sensed values, board output and
+#: controller info, for recordings and plots) or ``"metrics"`` (what metrics need).
+KEEP = ("full", "metrics")
 
 
 class Observer(Protocol):
@@ -194,7 +75,8 @@ class Result:
     resolution), ``saturated[k]`` whether the controller's own or the rig's limits cut
     it. ``x_sensed[k], omega_sensed[k]`` are what the controller saw for command k and
     ``omega_out[k]`` what the motors got during sample k (``omega_cmd`` delayed by the
-    board); ``events`` lists (time [s], text) of faults starting and ending.
+    board); ``events`` lists (time [s], text) of faults starting and ending. With
+    ``keep="metrics"`` the sensed values, board output and info are not kept (None, {}).
     """
 
     scenario: Scenario
@@ -224,178 +106,460 @@ class Result:
 
 
 class Run:
-    """One run in progress: the plant, its data, the board and the arrays being filled."""
+    """One run of a loop in progress, as observers see it: views onto the loop's arrays.
 
-    def __init__(self, scenario: Scenario, controller: Any, rig: Rig | None = None) -> None:
-        self.scenario = scenario
+    ``t, x, omega`` (state rows), ``omega_cmd, saturated`` (command rows), ``info`` and
+    ``thrust_scale`` (per state row, each rotor's remaining share of thrust) are filled up
+    to the current sample; ``qpos`` is the run's current MuJoCo ``qpos``.
+    """
+
+    def __init__(self, loop: "Loop", i: int, controller: Any) -> None:
+        self._loop, self.i = loop, i
+        self.scenario: Scenario = loop.scenarios[i]
+        self.rig: Rig = loop.rigs[i]
         self.controller = controller
-        self.rig = rig if rig is not None else scenario.build_rig()
-        if rig is not None:
-            _check_initial_angles(scenario, rig)
-        self.data = self.rig.make_data("hover")
-        self.drive = FaultableDrive(self.rig, self.data)
-        self.substeps = scenario.substeps(self.rig.model.opt.timestep)
-        self.n_steps = scenario.control_steps()
-        self.period_s = self.substeps * self.rig.model.opt.timestep
-        x0 = np.concatenate([scenario.initial_angles_rad, scenario.initial_rates_rad_s])
-        self.rig.set_state(self.data, x0)
-        #: the run's own random generator (sensor noise), seeded by the scenario
-        self.rng = np.random.default_rng(scenario.seed)
-        hw = scenario.hardware
-        p = self.rig.params
-        omega0 = self.rig.rotor_speeds(self.data)
-        self.sensors = Sensors(hw, self.period_s, self.rng)
-        self.sensors.reset(x0)
-        self.actuators = Actuators(hw, p.omega_min, p.omega_max, omega0)
-        self.faults = FaultSchedule(scenario.faults)
-        self.omega_sent = omega0
-        n = self.n_steps
-        self.t = np.zeros(n + 1)
-        self.x = np.full((n + 1, 6), np.nan)
-        self.omega = np.full((n + 1, 4), np.nan)
-        self.omega_cmd = np.full((n, 4), np.nan)
-        self.saturated = np.zeros(n, dtype=bool)
-        self.x_sensed = np.full((n, 6), np.nan)
-        self.omega_sensed = np.full((n, 4), np.nan)
-        self.omega_out = np.full((n, 4), np.nan)
-        #: per state row: the share of each rotor's nominal thrust (and drag) it still has
-        self.thrust_scale = np.ones((n + 1, 4))
+        self.substeps = loop.substeps
+        self.period_s = loop.period_s
+        self.n_steps = int(loop.n_steps[i])
+        self.t = loop.t
+        self.x = loop.x[:, i]
+        self.omega = loop.omega[:, i]
+        self.omega_cmd = loop.omega_cmd[:, i]
+        self.saturated = loop.saturated[:, i]
         self.info: dict[str, np.ndarray] = {}
+
+    @property
+    def thrust_scale(self) -> np.ndarray:
+        ts = self._loop.thrust_scale
+        return np.broadcast_to(np.ones(4), (len(self.t), 4)) if ts is None else ts[:, self.i]
+
+    @property
+    def qpos(self) -> np.ndarray:
+        return self._loop.qpos[self.i]
+
+    @property
+    def k(self) -> int:
+        return self._loop.k
+
+    @property
+    def status(self) -> str:
+        return self._loop.status[self.i]
+
+
+def _batch_rigs(scenarios: Sequence[Scenario], rigs: Sequence[Rig | None] | None) -> list[Rig]:
+    """Each run's plant: given, or compiled once per distinct plant."""
+    out: list[Rig] = []
+    cache: dict[tuple, Rig] = {}
+    for i, sc in enumerate(scenarios):
+        rig = rigs[i] if rigs is not None else None
+        if rig is None:
+            rig = cache.get(sc.plant_key)
+            if rig is None:
+                rig = cache[sc.plant_key] = sc.build_rig()
+        sc.check_initial_angles(rig)
+        out.append(rig)
+    return out
+
+
+class Loop:
+    """N runs in lockstep, driven one control sample at a time.
+
+    ``observe()`` applies the faults due at the current sample and returns what the
+    controllers see; ``act(omega, saturated)`` applies the commands, steps the physics and
+    classifies every active run. Scenarios must share the control period and physics
+    step and the plant's data layout (model file, motor lag); plants, durations, hardware
+    and faults may differ per run.
+
+    Parameters
+    ----------
+    scenarios:
+        One per run.
+    rigs:
+        Each run's compiled plant (``None`` entries or no list: built from the scenario).
+    nthread:
+        Threads of the ``mujoco.batch`` (1: the calling thread only).
+    keep:
+        ``"full"`` or ``"metrics"`` (see :data:`KEEP`).
+    """
+
+    def __init__(self, scenarios: Sequence[Scenario], rigs: Sequence[Rig | None] | None = None,
+                 nthread: int = 1, keep: str = "full") -> None:
+        if not scenarios:
+            raise QuadrigError("a loop needs at least one run")
+        if keep not in KEEP:
+            raise QuadrigError(f"keep = {keep!r} must be one of {', '.join(KEEP)}")
+        self.scenarios = list(scenarios)
+        n = self.n = len(self.scenarios)
+        self.rigs = _batch_rigs(self.scenarios, rigs)
+        layouts = {sc.layout_key for sc in self.scenarios}
+        if len(layouts) > 1:
+            raise QuadrigError(f"one loop needs one plant layout (model file, motor lag); got "
+                               f"{sorted(map(str, layouts))}")
+        steps = {sc.substeps(r.model.opt.timestep) for sc, r in zip(self.scenarios, self.rigs)}
+        periods = {sc.control_period_s for sc in self.scenarios}
+        if len(steps) > 1 or len(periods) > 1:
+            raise QuadrigError("one loop needs one control period and physics step; got "
+                               f"periods {sorted(periods)} s, substeps {sorted(steps)}")
+        rig0 = self.rigs[0]
+        m0 = rig0.model
+        self.substeps = steps.pop()
+        self.period_s = self.substeps * m0.opt.timestep
+        self.n_steps = np.array([sc.control_steps() for sc in self.scenarios])
+        N = int(self.n_steps.max())
+        self.keep_full = keep == "full"
+
+        # ---- the engine: one batch, each run on its own model if plants differ
+        self.batch = mujoco.batch.Batch(m0, nsim=n, nthread=nthread)
+        models = [r.model for r in self.rigs]
+        if any(mod is not m0 for mod in models):
+            self.batch.set_models(models)
+        b = self.batch
+        self.qpos, self.qvel, self.ctrl = b.bind("qpos"), b.bind("qvel"), b.bind("ctrl")
+        self.time = b.bind("time")
+        self.xfrc = b.bind("xfrc_applied")
+        key = mujoco.mj_name2id(m0, mujoco.mjtObj.mjOBJ_KEY, "hover")
+        if key < 0:
+            raise QuadrigError(f"model {rig0.path} lacks keyframe 'hover'")
+        b.reset(keyframe=key, stage=mujoco.mjtStage.mjSTAGE_NONE)
+        self.iq, self.iv = rig0.angle_qpos, rig0.angle_dof
+        self.iprop, self.imotor, self.iaero = rig0.prop_dof, rig0.motor, rig0.aero
+        if m0.na:
+            b.bind("act")[:] = self.ctrl[:, self.imotor]
+        x0 = np.array([sc.initial_angles_rad + sc.initial_rates_rad_s for sc in self.scenarios],
+                      dtype=float)
+        self.qpos[:, self.iq] = x0[:, :3]
+        self.qvel[:, self.iv] = x0[:, 3:]
+        b.forward()
+        self.time[:] = 0.0
+
+        # ---- per-run constants
+        params = [r.params for r in self.rigs]
+        self.ff = np.array([p.d / p.kv for p in params])[:, None]  # servo drag feed-forward
+        lims = np.array([[r.joint_range(j) for j in ("phi", "theta", "psi")] for r in self.rigs])
+        self.lo, self.hi = lims[:, :, 0], lims[:, :, 1]
+        self.hold = np.array([sc.stops == "hold" for sc in self.scenarios])
+        self.sat_limit = np.array([math.inf if sc.max_saturation_s is None
+                                   else sc.max_saturation_s / self.period_s
+                                   for sc in self.scenarios])
+        self.frame_body = rig0.body["frame"]
+        self.eps_t = 0.5 * m0.opt.timestep
+        omega0 = self.qvel[:, self.iprop].copy()
+        hw = [sc.hardware for sc in self.scenarios]
+        rngs = [np.random.default_rng(sc.seed) if sc.rng_seed is not None else None
+                for sc in self.scenarios]
+        self.sensors = Sensors(hw, self.period_s, rngs, N + 1)  # + the final sample
+        self.sensors.reset(x0)
+        self.actuators = Actuators(hw, np.array([p.omega_min for p in params]),
+                                   np.array([p.omega_max for p in params]), omega0, N)
+        self.faults = FaultPlan([sc.faults for sc in self.scenarios], self.period_s,
+                                self.eps_t, self.n_steps)
+        self.omega_sent = omega0
+
+        # ---- histories, sample-major (row k: sample k; state rows have one more)
+        self.t = np.arange(N + 1) * self.period_s
+        self.x = np.full((N + 1, n, 6), np.nan)
+        self.omega = np.full((N + 1, n, 4), np.nan)
+        self.omega_cmd = np.full((N, n, 4), np.nan)
+        self.saturated = np.zeros((N, n), dtype=bool)
+        self.thrust_scale = np.ones((N + 1, n, 4)) if self.faults.has_rotor_faults else None
+        self.x_sensed = self.omega_sensed = self.omega_out = None
+        if self.keep_full:
+            self.x_sensed = np.full((N, n, 6), np.nan)
+            self.omega_sensed = np.full((N, n, 4), np.nan)
+            self.omega_out = np.full((N, n, 4), np.nan)
+
+        # ---- progress
         self.k = 0
-        self.status = OK
-        self.message = ""
+        self.active = np.ones(n, dtype=bool)
+        self.n_done = self.n_steps.copy()
+        self.status = [OK] * n
+        self.message = [""] * n
+        self._n_sat = np.zeros(n)
+        self._ids = np.arange(n)
+        self._last_xs, self._last_oms = x0, omega0
+        self._all_active = True
+        self._first_end = int(self.n_steps.min())
+        self._hold_all = bool(self.hold.all())
+        self._any_sat_limit = bool(np.isfinite(self.sat_limit).any())
+        self._faults_left = self.faults.any
+        self._sat = np.zeros(n, dtype=bool)
+
+    # ------------------------------------------------------------------ stepping
+    def observe(self, fresh: bool = False) -> tuple[float, np.ndarray, np.ndarray]:
+        """Sample ``k``: apply the faults due, record the true state, return ``(t, x_sensed
+        (N, 6), omega_sensed (N, 4))``. Rows of ended runs repeat their last values unless
+        ``fresh`` (then they read the ended run's state: an environment's last observation)."""
+        k = self.k
+        t = k * self.period_s
+        if self._faults_left:
+            changed = self.faults.apply(k, t)
+            if changed is not None:
+                self.xfrc[changed, self.frame_body, 3:6] = self.faults.torque[changed]
+                if self.thrust_scale is not None:
+                    self.thrust_scale[k:, changed] = self.faults.thrust_scale[changed][None]
+        if self._all_active:
+            x, om = self.x[k], self.omega[k]
+            x[:, :3] = self.qpos[:, self.iq]
+            x[:, 3:] = self.qvel[:, self.iv]
+            om[:] = self.qvel[:, self.iprop]
+        else:
+            x = np.concatenate([self.qpos[:, self.iq], self.qvel[:, self.iv]], axis=1)
+            om = self.qvel[:, self.iprop]
+            act = self.active
+            self.x[k, act], self.omega[k, act] = x[act], om[act]
+        xs, oms = self.sensors.measure(k, x, om, self.omega_sent, self.faults.frozen)
+        if not (self._all_active or fresh):
+            # ended runs: their controllers see their last (finite) inputs again
+            act = self.active
+            xs, oms = np.where(act[:, None], xs, self._last_xs), np.where(act[:, None], oms,
+                                                                          self._last_oms)
+        self._last_xs, self._last_oms = xs, oms
+        if self.keep_full and k < len(self.x_sensed):
+            self.x_sensed[k], self.omega_sensed[k] = xs, oms
+        return t, xs, oms
+
+    def fail(self, rows: np.ndarray, status: str, message: str) -> None:
+        """End the runs ``rows`` (bool mask or indices) before command ``k`` is applied."""
+        for i in self._ids[rows] if np.asarray(rows).dtype == bool else rows:
+            if self.active[i]:
+                self._end(i, self.k, status, message)
+
+    def command(self, omega: np.ndarray, saturated: np.ndarray) -> None:
+        """Record commands (N, 4) [rad/s] for sample ``k`` with the controllers' saturation
+        flags (N,) and pass them through the board to the motors (no physics yet)."""
+        k = self.k
+        w = np.asarray(omega, dtype=float)
+        if not np.abs(w).max() <= MAX_VALUE:  # NaN fails this test too
+            t = k * self.period_s
+            bad = ~(np.abs(w) <= MAX_VALUE).all(axis=1)
+            for i in self._ids[bad & self.active]:
+                self.fail([i], DIVERGED, f"controller returned {w[i]!r} at t = {t:.4f} s")
+            w = np.where(bad[:, None], self.omega_sent, w)
+        applied, clipped = self.actuators.quantize(w)
+        out = self.actuators.delay(k, applied)
+        sat = np.asarray(saturated, dtype=bool) | clipped
+        if self._all_active:
+            self.omega_cmd[k], self.saturated[k] = applied, sat
+            if self.keep_full:
+                self.omega_out[k] = out
+        else:
+            act = self.active
+            self.omega_cmd[k, act] = applied[act]
+            self.saturated[k, act] = sat[act]
+            if self.keep_full:
+                self.omega_out[k, act] = out[act]
+        self.omega_sent = out
+        self._sat = sat
+        self.ctrl[:, self.imotor] = motor_ctrl(out, self.ff)
+
+    def advance(self) -> None:
+        """Run the physics of sample ``k`` (the rotor law before every physics step) and
+        classify every active run's new state; then the loop is at sample ``k + 1``."""
+        k = self.k
+        ids = None if self._all_active else self._ids[self.active]
+        self.k = k + 1
+        if ids is not None and not len(ids):
+            return
+        scale = None if self.thrust_scale is None else self.faults.thrust_scale
+        for _ in range(self.substeps):
+            self.ctrl[:, self.iaero] = aero_ctrl(self.qvel[:, self.iprop], scale)
+            self.batch.step(ids)
+        self._classify(k, self._sat)
+
+    def act(self, omega: np.ndarray, saturated: np.ndarray) -> None:
+        """:meth:`command` then :meth:`advance`."""
+        self.command(omega, saturated)
+        self.advance()
+
+    def _classify(self, k: int, sat: np.ndarray) -> None:
+        t_next = (k + 1) * self.period_s
+        q, v = self.qpos, self.qvel
+        ang = q[:, self.iq]
+        if self._any_sat_limit:
+            self._n_sat = np.where(sat, self._n_sat + 1, 0)
+        # one cheap test for the common case: every run fine and none at its end
+        if (k + 1 < self._first_end and self.time.min() >= t_next - self.eps_t
+                and max(np.abs(q).max(), np.abs(v).max()) <= MAX_VALUE
+                and (self._hold_all or ((self.lo < ang) & (ang < self.hi)).all())
+                and not (self._any_sat_limit and (self._n_sat > self.sat_limit).any())):
+            return
+        act = self.active
+        reset = self.time < t_next - self.eps_t
+        huge = ~((np.abs(q) <= MAX_VALUE).all(axis=1) & (np.abs(v) <= MAX_VALUE).all(axis=1))
+        stop = ~((self.lo < ang) & (ang < self.hi)).all(axis=1) & ~self.hold
+        over = self._n_sat > self.sat_limit
+        ended = act & (reset | huge | stop | over | (self.n_steps <= k + 1))
+        for i in self._ids[ended]:
+            if reset[i]:
+                st, msg = DIVERGED, (f"MuJoCo reset the data at t = {t_next:.4f} s (a bad "
+                                     "acceleration, position or velocity: unstable)")
+            elif huge[i]:
+                st, msg = DIVERGED, f"non-finite or huge state at t = {t_next:.4f} s"
+            elif stop[i]:
+                a = ang[i]
+                st, msg = LIMIT_HIT, (f"an angle reached its stop at t = {t_next:.4f} s: "
+                                      f"phi = {a[0]:.4f}, theta = {a[1]:.4f}, "
+                                      f"psi = {a[2]:.4f} rad")
+            elif over[i]:
+                st, msg = SATURATED, (
+                    f"command cut by the rotor-speed limits for "
+                    f"{self._n_sat[i] * self.period_s:.4f} s > max_saturation_s = "
+                    f"{self.scenarios[i].max_saturation_s} s at t = {t_next:.4f} s")
+            else:
+                st, msg = OK, ""
+            self._end(i, k + 1, st, msg)
+            # the final state row: NaN when the data is invalid or was reset
+            if st == DIVERGED:
+                self.x[k + 1, i] = np.nan
+                self.omega[k + 1, i] = np.nan
+            else:
+                self.x[k + 1, i, :3] = q[i, self.iq]
+                self.x[k + 1, i, 3:] = v[i, self.iv]
+                self.omega[k + 1, i] = v[i, self.iprop]
+
+    def _end(self, i: int, n_done: int, status: str, message: str) -> None:
+        self.active[i] = False
+        self._all_active = False
+        self.status[i], self.message[i] = status, message
+        self.n_done[i] = n_done
+
+    @property
+    def done(self) -> bool:
+        return not self.active.any()
+
+    def result(self, i: int, controller: str = "?",
+               info: dict[str, np.ndarray] | None = None) -> Result:
+        """The result of run ``i`` (copies of its rows)."""
+        n = int(self.n_done[i])
+
+        def rows(a: np.ndarray | None, m: int) -> np.ndarray | None:
+            return None if a is None else a[:m, i].copy()
+
+        return Result(scenario=self.scenarios[i], controller=controller,
+                      t=self.t[:n + 1].copy(), x=rows(self.x, n + 1),
+                      omega=rows(self.omega, n + 1), omega_cmd=rows(self.omega_cmd, n),
+                      saturated=rows(self.saturated, n),
+                      info={key: v[:n].copy() for key, v in (info or {}).items()},
+                      status=self.status[i], message=self.message[i],
+                      x_sensed=rows(self.x_sensed, n), omega_sensed=rows(self.omega_sensed, n),
+                      omega_out=rows(self.omega_out, n), events=list(self.faults.events[i]))
 
 
-def _check_initial_angles(scenario: Scenario, rig: Rig) -> None:
-    for name, a in zip(("phi", "theta", "psi"), scenario.initial_angles_rad):
-        lo, hi = rig.joint_range(name)
-        if not (lo < a < hi):
-            raise QuadrigError(f"scenario {scenario.name}: initial {name} = {a} rad is outside "
-                               f"the joint range ({lo:.4f}, {hi:.4f}) rad")
+class _Group:
+    """The runs of a batch that share one controller object (one call per sample)."""
+
+    def __init__(self, controller: Any, ids: list[int]) -> None:
+        self.source = controller
+        self.ctrl = as_batch(controller)
+        self.ids = np.array(ids)
+        self.name = getattr(controller, "name", type(controller).__name__)
+        self.info: dict[str, np.ndarray] = {}
+
+
+def run_batch(scenarios: Sequence[Scenario], controllers: Sequence[Any], *,
+              rigs: Sequence[Rig | None] | None = None,
+              observers: Sequence[Sequence[Observer]] | None = None,
+              nthread: int = 1, keep: str = "full") -> list[Result]:
+    """Run ``controllers[i]`` on ``scenarios[i]`` for every i, in lockstep; never raises on
+    divergence.
+
+    Runs given the same controller object share it: it is reset for their number of runs
+    and called once per sample with their rows stacked. A controller with the batch
+    interface (:class:`quadrig_controllers.base.Controller`) is used as it is; any other
+    object with ``update(t, x, omega) -> Command`` and ``reset()`` gets one copy per run.
+    ``observers[i]`` watch run i. Runs whose plants differ in data layout (model file,
+    motor lag) or whose timing differs go into separate loops, one after the other. See
+    :class:`Loop` for the other parameters.
+    """
+    n = len(scenarios)
+    if len(controllers) != n:
+        raise QuadrigError(f"{n} scenarios but {len(controllers)} controllers")
+    rigs_ = list(rigs) if rigs is not None else [None] * n
+    obs = [list(o) for o in observers] if observers is not None else [[] for _ in range(n)]
+    parts: dict[tuple, list[int]] = {}
+    for i, sc in enumerate(scenarios):
+        parts.setdefault(sc.layout_key + (sc.timestep_s, sc.control_period_s), []).append(i)
+    out: list[Result | None] = [None] * n
+    for ids in parts.values():
+        res = _run_loop([scenarios[i] for i in ids], [controllers[i] for i in ids],
+                        [rigs_[i] for i in ids], [obs[i] for i in ids], nthread, keep)
+        for i, r in zip(ids, res):
+            out[i] = r
+    return out  # type: ignore[return-value]
+
+
+def _run_loop(scenarios: list[Scenario], controllers: list[Any], rigs: list[Rig | None],
+              obs: list[list[Observer]], nthread: int, keep: str) -> list[Result]:
+    loop = Loop(scenarios, rigs, nthread=nthread, keep=keep)
+    groups: dict[int, _Group] = {}
+    order: list[_Group] = []
+    for i, c in enumerate(controllers):
+        g = groups.get(id(c))
+        if g is None:
+            g = groups[id(c)] = _Group(c, [])
+            order.append(g)
+        g.ids = np.append(g.ids, i).astype(int)
+    for g in order:
+        g.ctrl.reset(len(g.ids))
+    runs = [Run(loop, i, None) for i in range(loop.n)]
+    for g in order:
+        for i in g.ids:
+            runs[i].controller = g.source
+    for i, r in enumerate(runs):
+        for o in obs[i]:
+            o.start(r)
+    N = int(loop.n_steps.max())
+    w = np.empty((loop.n, 4))
+    sat = np.zeros(loop.n, dtype=bool)
+    while not loop.done:
+        k = loop.k
+        t, xs, oms = loop.observe()
+        for g in order:
+            live = loop.active[g.ids]
+            if not live.any():
+                continue
+            try:
+                cmd = g.ctrl.update(t, xs[g.ids], oms[g.ids])
+                gw = np.asarray(cmd.omega, dtype=float)
+                if gw.shape != (len(g.ids), 4):
+                    raise ValueError(f"command of shape {gw.shape}, expected "
+                                     f"({len(g.ids)}, 4)")
+            except (ArithmeticError, ValueError, np.linalg.LinAlgError) as e:
+                loop.fail(g.ids[live], DIVERGED, f"controller raised {type(e).__name__} at "
+                          f"t = {t:.4f} s: {e}")
+                w[g.ids] = loop.omega_sent[g.ids]
+                continue
+            w[g.ids] = gw
+            sat[g.ids] = np.asarray(cmd.saturated, dtype=bool).reshape(len(g.ids))
+            if loop.keep_full:
+                _store_info(g, cmd.info, k, N, runs)
+        loop.command(w, sat)
+        for i in np.flatnonzero(loop.active):
+            for o in obs[i]:
+                o.step(runs[i], k)
+        loop.advance()
+    results: list[Result | None] = [None] * loop.n
+    for g in order:
+        for j, i in enumerate(g.ids):
+            results[i] = loop.result(i, g.name, {key: v[:, j] for key, v in g.info.items()})
+    for i, r in enumerate(results):
+        for o in obs[i]:
+            o.finish(runs[i], r)
+    return results  # type: ignore[return-value]
+
+
+def _store_info(g: _Group, info: dict[str, Any], k: int, n_max: int, runs: list[Run]) -> None:
+    for key, val in info.items():
+        arr = g.info.get(key)
+        val = np.asarray(val, dtype=float)
+        if arr is None:
+            arr = g.info[key] = np.full((n_max, len(g.ids)) + val.shape[1:], np.nan)
+            for j, i in enumerate(g.ids):
+                runs[i].info[key] = arr[:, j]
+        arr[k] = val
 
 
 def simulate(scenario: Scenario, controller: Any, observers: Sequence[Observer] = (),
-             rig: Rig | None = None) -> Result:
-    """Run ``controller`` on ``scenario``'s plant; never raises on divergence.
-
-    The run stops early with status ``diverged``, ``limit-hit`` or ``saturated`` (see the
-    module docstring); what was simulated up to then is kept and handed to every
-    observer's ``finish``.
-    """
-    run = Run(scenario, controller, rig)
-    controller.reset()
-    m, d, rig = run.rig.model, run.data, run.rig
-    lims = np.array([rig.joint_range(n) for n in ("phi", "theta", "psi")])
-    i_ang = rig.angle_qpos
-    hold = scenario.stops == "hold"
-    hw = scenario.hardware
-    ideal_act = hw.ideal_actuation
-    use_sensors = not hw.ideal_sensing or any(isinstance(f, SensorDropout)
-                                              for f in scenario.faults)
-    has_faults = bool(scenario.faults)
-    frame = rig.body["frame"]
-    d.time = 0.0
-    dt_ctrl = run.period_s
-    eps_t = 0.5 * m.opt.timestep
-    sat_steps = (math.inf if scenario.max_saturation_s is None
-                 else scenario.max_saturation_s / dt_ctrl)
-    n_sat = 0
-    warnings = d.warning.number  # a live view of MuJoCo's warning counters
-    warn0 = int(warnings.sum())
-    if warn0:
-        raise QuadrigError(f"MuJoCo warned before the run started: {_warning_names(d, 0)}")
-    for o in observers:
-        o.start(run)
-    status, message = OK, ""
-    n_done = run.n_steps
-    for k in range(run.n_steps):
-        t = k * dt_ctrl
-        if has_faults and run.faults.apply(t, run.drive, d, frame, eps_t):
-            run.thrust_scale[k:] = run.drive.thrust_scale
-        x = rig.state(d)
-        om = rig.rotor_speeds(d)
-        run.t[k], run.x[k], run.omega[k] = t, x, om
-        if use_sensors:
-            xs, oms = run.sensors.measure(x, om, run.omega_sent, run.faults.frozen)
-        else:
-            xs, oms = x, om
-        run.x_sensed[k], run.omega_sensed[k] = xs, oms
-        try:
-            cmd = controller.update(t, xs, oms)
-        except (ArithmeticError, ValueError) as e:
-            status = DIVERGED
-            message = f"controller raised {type(e).__name__} at t = {t:.4f} s: {e}"
-            n_done = k
-            break
-        w = np.asarray(cmd.omega, dtype=float)
-        if w.shape != (4,) or not np.all(np.isfinite(w)):
-            status, message = DIVERGED, f"controller returned {w!r} at t = {t:.4f} s"
-            n_done = k
-            break
-        if ideal_act:
-            out = applied = run.drive.command(w)
-            clipped = not np.array_equal(applied, w)
-        else:
-            applied = run.actuators.quantize(w)
-            out = run.drive.command(run.actuators.delay(applied))
-            clipped = bool(np.any(w < run.actuators.omega_min)
-                           or np.any(w > run.actuators.omega_max))
-        run.omega_sent = out
-        run.omega_cmd[k] = applied
-        run.omega_out[k] = out
-        sat = bool(cmd.saturated) or clipped
-        run.saturated[k] = sat
-        for key, val in cmd.info.items():
-            arr = run.info.get(key)
-            val = np.asarray(val, dtype=float)
-            if arr is None:
-                arr = run.info[key] = np.full((run.n_steps,) + val.shape, np.nan)
-            arr[k] = val
-        run.k = k
-        for o in observers:
-            o.step(run, k)
-        run.drive.step(run.substeps)
-        t_next = t + dt_ctrl
-        ang = d.qpos[i_ang]
-        n_sat = n_sat + 1 if sat else 0
-        if d.time < t_next - eps_t or warnings.sum() > warn0:
-            # MuJoCo resets the data itself after a bad acceleration (and warns).
-            status, message = DIVERGED, (f"MuJoCo warning at t = {t_next:.4f} s: "
-                                         f"{_warning_names(d, warn0)}")
-        elif not math.isfinite(float(d.qvel.sum()) + float(d.qpos.sum())):
-            status, message = DIVERGED, f"non-finite state at t = {t_next:.4f} s"
-        elif not hold and not np.all((lims[:, 0] < ang) & (ang < lims[:, 1])):
-            status, message = LIMIT_HIT, (
-                f"an angle reached its stop at t = {t_next:.4f} s: phi = {ang[0]:.4f}, "
-                f"theta = {ang[1]:.4f}, psi = {ang[2]:.4f} rad")
-        elif n_sat > sat_steps:
-            status, message = SATURATED, (
-                f"command cut by the rotor-speed limits for {n_sat * dt_ctrl:.4f} s > "
-                f"max_saturation_s = {scenario.max_saturation_s} s at t = {t_next:.4f} s")
-        if status != OK:
-            n_done = k + 1
-            break
-    run.status, run.message = status, message
-    run.t[n_done] = n_done * dt_ctrl
-    if status == DIVERGED and (d.time < n_done * dt_ctrl - eps_t
-                               or not math.isfinite(float(d.qvel.sum() + d.qpos.sum()))):
-        run.x[n_done] = np.nan
-        run.omega[n_done] = np.nan
-    else:
-        run.x[n_done] = rig.state(d)
-        run.omega[n_done] = rig.rotor_speeds(d)
-    result = Result(scenario=scenario, controller=getattr(controller, "name", "?"),
-                    t=run.t[:n_done + 1], x=run.x[:n_done + 1], omega=run.omega[:n_done + 1],
-                    omega_cmd=run.omega_cmd[:n_done], saturated=run.saturated[:n_done],
-                    info={k: v[:n_done] for k, v in run.info.items()},
-                    status=status, message=message, x_sensed=run.x_sensed[:n_done],
-                    omega_sensed=run.omega_sensed[:n_done], omega_out=run.omega_out[:n_done],
-                    events=list(run.faults.events))
-    for o in observers:
-        o.finish(run, result)
-    return result
-
-
-def _warning_names(d: mujoco.MjData, since: int) -> str:
-    names = [mujoco.mjtWarning(i).name for i, w in enumerate(d.warning) if w.number > 0]
-    return ", ".join(names) or "data reset"
+             rig: Rig | None = None, keep: str = "full") -> Result:
+    """Run ``controller`` on ``scenario``'s plant: a batch of one (see :func:`run_batch`)."""
+    return run_batch([scenario], [controller], rigs=[rig], observers=[observers], keep=keep)[0]

@@ -50,7 +50,7 @@ from quadrig_mj.plant.analytic import LumpedParams
 from quadrig_mj.errors import QuadrigError
 from quadrig_mj.sim.faults import REALISM_KEYS, realism_from_tables
 from quadrig_mj.plant.model import ROOT, Perturbation, load_nominal_params
-from quadrig_mj.sim.loop import Scenario
+from quadrig_mj.sim.scenario import Scenario
 
 #: Directory of the built-in scenarios.
 SCENARIO_DIR = ROOT / "scenarios"

@@ -39,10 +39,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import quadrig_controllers as qc
 from quadrig_mj.errors import QuadrigError
-from quadrig_mj.sim.metrics import SETTLE_TOL_RAD, Metrics
 from quadrig_mj.plant.model import ROOT
-from quadrig_mj.sim.scenarios import ScenarioSpec, load_scenario
+from quadrig_mj.sim.loop import simulate
+from quadrig_mj.sim.metrics import SETTLE_TOL_RAD, Metrics, compute
+from quadrig_mj.sim.scenarios import ScenarioSpec, controllers_model, load_scenario
+from quadrig_mj.studies.engine import run_sweep
+from quadrig_mj.studies.jobs import Job
 
 #: The versioned file of tuned gains.
 TUNED_PATH = ROOT / "controllers" / "tuned.toml"
@@ -164,6 +168,36 @@ class TuneResult:
     history: tuple[Evaluation, ...] = field(default=(), repr=False, compare=False)
 
 
+#: Where a controller's parameters come from before ``config`` overrides them.
+GAINS = ("tuned", "defaults")
+
+
+def controller_config(name: str, spec: ScenarioSpec | None = None,
+                      config: Mapping[str, Any] | None = None,
+                      gains: str = "tuned") -> dict[str, Any]:
+    """The parameters a run uses, later sources winning: the controller's defaults, the
+    tuned values (``gains="tuned"``, from ``controllers/tuned.toml`` when it has an entry),
+    the scenario file's ``[controller.config]`` (if the file names this controller), then
+    ``config``. Returns only the overrides of the defaults."""
+    if gains not in GAINS:
+        raise QuadrigError(f"gains = {gains!r} must be one of {', '.join(GAINS)}")
+    out: dict[str, Any] = tuned_params(name) if gains == "tuned" else {}
+    if spec is not None and spec.controller == name:
+        out.update(spec.controller_config)
+    out.update(config or {})
+    return out
+
+
+def make_controller(name: str, spec: ScenarioSpec | None = None,
+                    config: Mapping[str, Any] | None = None, gains: str = "tuned"):
+    """A controller built on the controllers' (nominal) model of ``spec``'s rig."""
+    if name not in qc.NAMES:
+        raise QuadrigError(f"controller {name!r} is not one of {', '.join(qc.NAMES)}")
+    spec = spec if spec is not None else load_scenario("nominal")
+    return qc.make(name, controllers_model(spec.scenario),
+                   controller_config(name, spec, config, gains))
+
+
 def objective(m: Metrics, tol_rad: float = SETTLE_TOL_RAD) -> float:
     """ITSE of a run that ended ``ok`` and regulated to within ``tol_rad``, else inf."""
     if m.status != "ok" or not (m.max_final_error_rad <= tol_rad) or not math.isfinite(m.itse):
@@ -173,9 +207,9 @@ def objective(m: Metrics, tol_rad: float = SETTLE_TOL_RAD) -> float:
 
 def evaluate(c: Candidate) -> Metrics:
     """Run one candidate (top-level function, so process pools can pickle it)."""
-    from quadrig_mj.api import run
-
-    return run(c.spec, c.controller, config=dict(c.params), gains="defaults").metrics
+    ctl = make_controller(c.controller, c.spec, dict(c.params), gains="defaults")
+    result = simulate(c.spec.scenario, ctl, keep="metrics")
+    return compute(result, controllers_model(c.spec.scenario).omega_hover)
 
 
 def round_sig(v: float, digits: int) -> float:
@@ -237,8 +271,6 @@ def tune(controller: str, spec: ScenarioSpec | None = None,
     tuned_path:
         Tuned-gains file that ``settings.start_from`` is read from.
     """
-    import quadrig_controllers as qc
-
     if controller not in qc.NAMES:
         raise QuadrigError(f"tune: controller {controller!r} is not one of {', '.join(qc.NAMES)}")
     spec = spec if spec is not None else load_scenario(TUNING_SCENARIO)
@@ -398,8 +430,6 @@ def entry(r: TuneResult) -> dict[str, Any]:
 
 def write_tuned(results: Mapping[str, TuneResult], path: Path = TUNED_PATH) -> None:
     """Write (or update) the tuned-gains file; other controllers' entries are kept."""
-    import quadrig_controllers as qc
-
     entries = read_tuned_raw(path) if path.exists() else {}
     for name, r in results.items():
         entries[name] = entry(r)
@@ -460,3 +490,30 @@ def settings_from_file(controller: str, path: Path = TUNED_PATH) -> SearchSettin
         return SearchSettings(**entry["search"])
     except (KeyError, TypeError) as e:
         raise QuadrigError(f"tuned gains {path}: [{controller}.search] is malformed: {e}") from None
+
+
+class SweepMapper:
+    """``mapper(evaluate, candidates)`` for :func:`quadrig_mj.studies.tuning.tune` on this engine.
+
+    Each candidate becomes a job with the configuration :func:`evaluate` would give it; the
+    engine runs the same loop, so the metrics are exactly those of :func:`evaluate`, in
+    candidate order; only the time differs.
+    Any other function is mapped with the builtin ``map``.
+    """
+
+    def __init__(self, workers: int | None = None, scheduler: str | None = None) -> None:
+        self.workers, self.scheduler = workers, scheduler
+
+    def __call__(self, fn: Callable[[Any], Any], candidates: Iterable[Any]) -> list[Any]:
+        cands = list(candidates)
+        if fn is not evaluate:
+            return list(map(fn, cands))
+        if not cands:
+            return []
+        jobs = [Job(job_id=i, controller=c.controller, scenario=c.spec.scenario,
+                    config=Job.freeze(controller_config(c.controller, c.spec, dict(c.params),
+                                                        gains="defaults")))
+                for i, c in enumerate(cands)]
+        table = run_sweep(jobs, workers=self.workers, scheduler=self.scheduler, progress=False)
+        names = [f.name for f in dataclasses.fields(Metrics)]
+        return [Metrics(**{k: r[k] for k in names}) for r in table.rows]

@@ -1,0 +1,166 @@
+"""What defines one run except the controller: :class:`Scenario`, and the exit statuses.
+
+Exit statuses of a run (:attr:`quadrig_mj.sim.loop.Result.status`):
+
+``ok``
+    ran for the scenario's whole duration.
+``diverged``
+    a non-finite or huge state (MuJoCo's own instability threshold, 1e10), a data reset
+    by MuJoCo after a bad acceleration, a controller command that is not finite, or a
+    controller that raised an arithmetic or linear-algebra error.
+``limit-hit``
+    an angle reached its joint stop (tilt +/-40 deg, yaw +/-180 deg) with
+    ``stops = "end"``. With ``stops = "hold"`` the joint limit catches the frame (MuJoCo's
+    limit constraint, the rig's mechanical stop) and the run goes on.
+``saturated``
+    the command was cut by the rotor-speed limits at every control sample for longer than
+    the scenario's ``max_saturation_s`` (the rig has lost control authority; a supervisor
+    on the real rig would stop it). Off unless a scenario sets it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+from quadrig_mj.errors import QuadrigError
+from quadrig_mj.plant.model import Perturbation, Rig, load_rig
+from quadrig_mj.sim.faults import Fault, Recovery, RotorFault, SensorDropout, TorqueDisturbance
+from quadrig_mj.sim.hardware import HardwareConfig
+
+#: Exit statuses of a run.
+OK, DIVERGED, LIMIT_HIT, SATURATED = "ok", "diverged", "limit-hit", "saturated"
+STATUSES = (OK, DIVERGED, LIMIT_HIT, SATURATED)
+#: Accepted values of :attr:`Scenario.stops`.
+STOP_MODES = ("end", "hold")
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """Everything that defines one run except the controller.
+
+    ``initial_angles_rad`` is (phi, theta, psi); the run starts at hover rotor speed with
+    ``initial_rates_rad_s`` = (phi_dot, theta_dot, psi_dot). ``perturbation`` makes the plant
+    differ from the controllers' (nominal) model. ``timestep_s=None`` keeps the model's.
+
+    Realism and faults (defaults: the ideal rig of the paper): ``hardware`` models the
+    sensors and the board (:class:`~quadrig_mj.sim.hardware.HardwareConfig`), ``faults`` are
+    injected at stated times, ``stops`` says what reaching a joint stop does ("end" the
+    run or "hold" the frame), ``max_saturation_s`` [s] ends a run whose command stays cut
+    by the limits that long (``None``: never), ``seed`` seeds the run's own random
+    generator (sensor noise), ``recovery`` decides whether a run recovered.
+    """
+
+    name: str = "nominal"
+    initial_angles_rad: tuple[float, float, float] = (0.5, 0.3, -0.2)
+    initial_rates_rad_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    duration_s: float = 10.0
+    timestep_s: float | None = None
+    control_period_s: float = 0.001
+    perturbation: Perturbation = field(default_factory=Perturbation)
+    motor_lag: bool = False
+    model_path: str | None = None
+    description: str = ""
+    hardware: HardwareConfig = field(default_factory=HardwareConfig)
+    faults: tuple[Fault, ...] = ()
+    stops: str = "end"
+    max_saturation_s: float | None = None
+    seed: int = 0
+    recovery: Recovery = field(default_factory=Recovery)
+
+    def __post_init__(self) -> None:
+        def finite_pos(name: str, v: Any) -> None:
+            if not (isinstance(v, (int, float)) and not isinstance(v, bool)
+                    and math.isfinite(v) and v > 0):
+                raise QuadrigError(f"scenario {self.name}: {name} = {v!r} must be a finite "
+                                   "number > 0")
+
+        finite_pos("duration_s", self.duration_s)
+        finite_pos("control_period_s", self.control_period_s)
+        if self.timestep_s is not None:
+            finite_pos("timestep_s", self.timestep_s)
+        for name, vec in (("initial_angles_rad", self.initial_angles_rad),
+                          ("initial_rates_rad_s", self.initial_rates_rad_s)):
+            if len(vec) != 3 or not all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                                        and math.isfinite(v) for v in vec):
+                raise QuadrigError(f"scenario {self.name}: {name} = {list(vec)!r} needs three "
+                                   "finite numbers")
+        if self.control_period_s > self.duration_s:
+            raise QuadrigError(f"scenario {self.name}: control_period_s = "
+                               f"{self.control_period_s} exceeds duration_s = {self.duration_s}")
+        if not isinstance(self.hardware, HardwareConfig):
+            raise QuadrigError(f"scenario {self.name}: hardware = {self.hardware!r} must be a "
+                               "HardwareConfig")
+        if not isinstance(self.recovery, Recovery):
+            raise QuadrigError(f"scenario {self.name}: recovery = {self.recovery!r} must be a "
+                               "Recovery")
+        if not isinstance(self.faults, tuple):
+            raise QuadrigError(f"scenario {self.name}: faults = {self.faults!r} must be a tuple")
+        for f in self.faults:
+            if not isinstance(f, (RotorFault, SensorDropout, TorqueDisturbance)):
+                raise QuadrigError(f"scenario {self.name}: {f!r} is not a fault")
+            if f.start_s >= self.duration_s:
+                raise QuadrigError(f"scenario {self.name}: fault time_s = {f.start_s} is not "
+                                   f"before the end of the run (duration_s = {self.duration_s})")
+        if self.stops not in STOP_MODES:
+            raise QuadrigError(f"scenario {self.name}: stops = {self.stops!r} must be one of "
+                               f"{', '.join(STOP_MODES)}")
+        if self.max_saturation_s is not None:
+            finite_pos("max_saturation_s", self.max_saturation_s)
+        if not (isinstance(self.seed, int) and not isinstance(self.seed, bool)
+                and self.seed >= 0):
+            raise QuadrigError(f"scenario {self.name}: seed = {self.seed!r} must be an "
+                               "integer >= 0")
+
+    @property
+    def rng_seed(self) -> int | None:
+        """``seed`` if the run draws random numbers (sensor noise), else None."""
+        hw = self.hardware
+        noisy = hw.angle_noise_std_rad > 0 or (hw.rotor_speed_noise_std_rad_s > 0
+                                               and hw.rotor_speed_feedback == "measured")
+        return self.seed if noisy else None
+
+    def substeps(self, timestep: float) -> int:
+        """Physics steps per control step; the period must be a whole multiple."""
+        n = self.control_period_s / timestep
+        k = round(n)
+        if k < 1 or abs(n - k) > 1e-9 * max(1.0, n):
+            raise QuadrigError(f"scenario {self.name}: control_period_s = {self.control_period_s}"
+                               f" is not a whole multiple of the timestep {timestep}")
+        return k
+
+    def control_steps(self) -> int:
+        n = self.duration_s / self.control_period_s
+        k = round(n)
+        if abs(n - k) > 1e-9 * max(1.0, n):
+            raise QuadrigError(f"scenario {self.name}: duration_s = {self.duration_s} is not a "
+                               f"whole multiple of control_period_s = {self.control_period_s}")
+        return k
+
+    def build_rig(self) -> Rig:
+        """The plant: the model file with this scenario's perturbation and motor lag."""
+        rig = load_rig(self.model_path, motor_lag=self.motor_lag,
+                       perturbation=self.perturbation)
+        if self.timestep_s is not None:
+            rig.model.opt.timestep = self.timestep_s
+        self.check_initial_angles(rig)
+        return rig
+
+    def check_initial_angles(self, rig: Rig) -> None:
+        """The initial attitude must lie strictly inside ``rig``'s joint ranges."""
+        for name, a in zip(("phi", "theta", "psi"), self.initial_angles_rad):
+            lo, hi = rig.joint_range(name)
+            if not (lo < a < hi):
+                raise QuadrigError(f"scenario {self.name}: initial {name} = {a} rad is outside "
+                                   f"the joint range ({lo:.4f}, {hi:.4f}) rad")
+
+    @property
+    def plant_key(self) -> tuple:
+        """What the compiled plant depends on (runs with equal keys share one ``MjModel``)."""
+        return (self.model_path, self.motor_lag, self.perturbation, self.timestep_s)
+
+    @property
+    def layout_key(self) -> tuple:
+        """What the plant's data layout depends on (one ``mujoco.batch`` holds one layout)."""
+        return (self.model_path, self.motor_lag)

@@ -1,0 +1,396 @@
+"""The engine of studies: many closed-loop runs on all cores or a Dask cluster.
+
+A study is a list of :class:`~quadrig_mj.studies.jobs.Job`. The engine cuts it into
+*tasks* of consecutive jobs, runs the tasks on worker processes (all cores by default) or
+on a Dask cluster, and returns one row of metrics per job, ordered by job id.
+
+A task is one closed loop (:func:`quadrig_mj.sim.loop.run_batch`, on ``mujoco.batch``):
+every run of the task on its own (possibly perturbed) plant, stepped in lockstep, the runs
+of one controller and configuration sharing one batch controller call per sample. This is
+the same loop as ``quadrig run``'s, so a job gets the same status, trajectory and metrics
+as the same run alone. Each worker compiles a plant once per distinct perturbation
+(tasks are plant-major, so the controllers of a Monte-Carlo sweep share it).
+
+Determinism: task composition depends only on the job list, never on the number of
+workers or the scheduler, and a run's numbers never depend on the other runs of its loop,
+so any worker count gives the same table.
+"""
+
+from __future__ import annotations
+
+import atexit
+import concurrent.futures as cf
+import copy
+import dataclasses
+import math
+import multiprocessing as mp
+import os
+import sys
+import threading
+import uuid
+from collections import OrderedDict
+from collections.abc import Callable, Mapping, Sequence
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass
+from typing import Any
+
+from quadrig_mj.errors import QuadrigError
+from quadrig_mj.plant.analytic import LumpedParams
+from quadrig_mj.plant.model import Perturbation, Rig, load_rig
+from quadrig_mj.sim.loop import Result, run_batch
+from quadrig_mj.sim.metrics import compute
+from quadrig_mj.sim.scenario import Scenario
+from quadrig_mj.sim.scenarios import controllers_model
+from quadrig_mj.studies.jobs import Job, _perturbation_tags
+from quadrig_mj.studies.tables import SweepTable
+
+#: Largest loop a task runs (beyond it the per-sample Python cost is fully amortized).
+MAX_BATCH = 256
+#: Memory one task's trajectory arrays may take [bytes].
+BATCH_MEMORY_BYTES = 256 * 2**20
+#: Tasks the planner aims for (load balance up to this many workers).
+TASKS_PER_GROUP = 8
+#: Bytes a run's histories take per control step with ``keep="metrics"`` (state 10 and
+#: command 4 floats, a flag, thrust shares when faults are on).
+_BYTES_PER_STEP = 8 * 19
+
+ControllerFactory = Callable[[str, LumpedParams, Mapping[str, Any]], Any]
+
+
+def default_factory(name: str, model: LumpedParams, config: Mapping[str, Any]) -> Any:
+    """The project's controllers (``quadrig_controllers.make``)."""
+    import quadrig_controllers
+
+    return quadrig_controllers.make(name, model, dict(config))
+
+
+def default_metrics(result: Result, model: LumpedParams) -> dict[str, Any]:
+    """Row of :func:`quadrig_mj.sim.metrics.compute` for one run."""
+    return compute(result, model.omega_hover).as_dict()
+
+
+MetricsFn = Callable[[Result, LumpedParams], Mapping[str, Any]]
+
+
+class _WorkerState:
+    """Per process (per thread under Dask's threaded workers): compiled plants, controllers."""
+
+    MAX_RIGS = 512
+
+    def __init__(self) -> None:
+        self.rigs: OrderedDict[tuple, Rig] = OrderedDict()
+        self.draws: dict[tuple, tuple[Perturbation, int]] = {}
+        self.controllers: dict[tuple, Any] = {}
+
+    def rig(self, sc: Scenario) -> Rig:
+        """The compiled plant of ``sc`` (cached per distinct plant, least recently used out)."""
+        key = sc.plant_key
+        rig = self.rigs.get(key)
+        if rig is None:
+            rig = load_rig(sc.model_path, motor_lag=sc.motor_lag, perturbation=sc.perturbation)
+            if sc.timestep_s is not None:
+                rig.model.opt.timestep = sc.timestep_s
+            self.rigs[key] = rig
+            if len(self.rigs) > self.MAX_RIGS:
+                self.rigs.popitem(last=False)
+        else:
+            self.rigs.move_to_end(key)
+        return rig
+
+    def plant(self, job: Job) -> tuple[Scenario, Rig, tuple[tuple[str, Any], ...]]:
+        """The job's scenario with its plant (drawn for Monte-Carlo jobs) and extra tags."""
+        if job.plant is None:
+            return job.scenario, self.rig(job.scenario), ()
+        key = (job.plant, job.seed, job.scenario.perturbation, job.scenario.layout_key)
+        hit = self.draws.get(key)
+        if hit is None:
+            def build(p: Perturbation) -> Rig:
+                return self.rig(dataclasses.replace(job.scenario, perturbation=p))
+
+            pert, _, n = job.plant.draw(job.seed, job.scenario.perturbation, build)
+            hit = self.draws[key] = (pert, n)
+            if len(self.draws) > 4 * self.MAX_RIGS:
+                self.draws.pop(next(iter(self.draws)))
+        pert, n = hit
+        sc = dataclasses.replace(job.scenario, perturbation=pert)
+        return sc, self.rig(sc), _perturbation_tags(pert) + (("plant_draws", n),)
+
+    def controller(self, factory: ControllerFactory, name: str, model: LumpedParams,
+                   config: tuple[tuple[str, Any], ...]) -> Any:
+        """A fresh controller of one kind: built once per worker (an LQR solves its Riccati
+        equation), then deep-copied (a copy per task, so concurrent tasks of a threaded
+        Dask worker never share one)."""
+        key = (factory, name, model, config)
+        proto = self.controllers.get(key)
+        if proto is None:
+            proto = self.controllers[key] = factory(name, model, dict(config))
+            if len(self.controllers) > self.MAX_RIGS:
+                self.controllers.pop(next(iter(self.controllers)))
+        return copy.deepcopy(proto)
+
+
+_LOCAL = threading.local()
+
+
+def _worker() -> _WorkerState:
+    w = getattr(_LOCAL, "state", None)
+    if w is None:
+        w = _LOCAL.state = _WorkerState()
+    return w
+
+
+def _loop_key(job: Job) -> tuple:
+    """Jobs with equal keys can share one loop (same data layout and timing)."""
+    sc = job.scenario
+    return sc.layout_key + (sc.timestep_s, sc.control_period_s)
+
+
+@dataclass(frozen=True)
+class Task:
+    """Consecutive jobs that one worker runs in one loop (or one per data layout)."""
+
+    task_id: int
+    jobs: tuple[Job, ...]
+
+
+def run_task(task: Task, factory: ControllerFactory = default_factory,
+             metrics: MetricsFn = default_metrics) -> list[dict[str, Any]]:
+    """Run one task on this process; rows in job order. Picklable entry point for workers."""
+    groups: dict[tuple, list[Job]] = {}
+    for job in task.jobs:
+        groups.setdefault(_loop_key(job), []).append(job)
+    rows: dict[int, dict[str, Any]] = {}
+    for jobs in groups.values():
+        for job, row in zip(jobs, run_jobs(jobs, factory, metrics)):
+            rows[job.job_id] = row
+    return [rows[j.job_id] for j in task.jobs]
+
+
+def run_jobs(jobs: Sequence[Job], factory: ControllerFactory = default_factory,
+             metrics: MetricsFn = default_metrics, results: list[Result] | None = None,
+             keep: str = "metrics") -> list[dict[str, Any]]:
+    """Run jobs that share a data layout and timing in one loop (:func:`run_batch`).
+
+    Jobs with the same controller and configuration share one batch controller; each job
+    runs on its own plant. Returns one metrics row per job; when ``results`` is a list,
+    the full :class:`~quadrig_mj.sim.loop.Result` of every run is appended to it as well.
+    """
+    w = _worker()
+    plants = [w.plant(j) for j in jobs]
+    ctrls: dict[tuple, Any] = {}
+    per_run = []
+    for j in jobs:
+        key = (j.controller, j.config)
+        if key not in ctrls:
+            ctrls[key] = w.controller(factory, j.controller, controllers_model(j.scenario),
+                                      j.config)
+        per_run.append(ctrls[key])
+    runs = run_batch([p[0] for p in plants], per_run, rigs=[p[1] for p in plants], keep=keep)
+    rows = []
+    for i, (job, res) in enumerate(zip(jobs, runs)):
+        model = controllers_model(job.scenario)
+        row: dict[str, Any] = {"job_id": job.job_id, "controller": job.controller,
+                               "scenario": job.scenario.name, "seed": job.seed}
+        row.update(job.tags)
+        row.update(plants[i][2])
+        row.update(job.config)
+        row.update(metrics(res, model))
+        row["message"] = res.message
+        row["physics_steps"] = res.n * res.scenario.substeps(plants[i][1].model.opt.timestep)
+        rows.append(row)
+        if results is not None:
+            results.append(res)
+    return rows
+
+
+def plan_tasks(jobs: Sequence[Job], max_batch: int = MAX_BATCH) -> list[Task]:
+    """Cut the job list (in order) into tasks; depends on the jobs only, never on workers.
+
+    A task is ``max_batch`` consecutive jobs at most, fewer so that the jobs spread over
+    about :data:`TASKS_PER_GROUP` tasks (load balance) and a task's histories stay under
+    :data:`BATCH_MEMORY_BYTES`. Monte-Carlo job lists are plant-major, so a task holds the
+    same plants under every controller (compiled once).
+    """
+    if not jobs:
+        raise QuadrigError("the sweep has no runs")
+    ids = [j.job_id for j in jobs]
+    if len(set(ids)) != len(ids):
+        raise QuadrigError("job ids must be unique")
+    if isinstance(max_batch, bool) or not isinstance(max_batch, int) or max_batch < 1:
+        raise QuadrigError(f"max_batch {max_batch!r} must be a whole number >= 1")
+    steps = max(j.scenario.control_steps() for j in jobs)
+    mem_cap = max(1, BATCH_MEMORY_BYTES // ((steps + 1) * _BYTES_PER_STEP))
+    size = max(1, min(max_batch, mem_cap, math.ceil(len(jobs) / TASKS_PER_GROUP)))
+    return [Task(task_id=i, jobs=tuple(jobs[s:s + size]))
+            for i, s in enumerate(range(0, len(jobs), size))]
+
+
+def validate_jobs(jobs: Sequence[Job]) -> None:
+    """Check every job's timing and initial state in this process (one-line errors)."""
+    seen: set[tuple] = set()
+    for j in jobs:
+        sc = j.scenario
+        key = sc.layout_key + (sc.timestep_s, sc.initial_angles_rad, sc.duration_s,
+                              sc.control_period_s)
+        if key in seen:
+            continue
+        seen.add(key)
+        rig = dataclasses.replace(sc, perturbation=Perturbation()).build_rig()
+        sc.substeps(rig.model.opt.timestep)
+        sc.control_steps()
+
+
+def default_workers() -> int:
+    """All cores this process may use."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # pragma: no cover - not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def run_sweep(jobs: Sequence[Job], *, workers: int | None = None, scheduler: str | None = None,
+              progress: bool | None = None, factory: ControllerFactory = default_factory,
+              metrics: MetricsFn = default_metrics, max_batch: int = MAX_BATCH) -> SweepTable:
+    """Run every job; rows ordered by job id, identical for any ``workers`` or scheduler.
+
+    Parameters
+    ----------
+    workers:
+        Worker processes (default: all cores); 1 runs in this process.
+    scheduler:
+        Address of a Dask distributed scheduler (``tcp://HOST:PORT``); overrides ``workers``.
+    progress:
+        Progress bar on stderr; default on when stderr is a terminal.
+    factory, metrics:
+        Picklable callables building a controller and turning a Result into a row.
+    """
+    jobs = sorted(jobs, key=lambda j: j.job_id)
+    validate_jobs(jobs)
+    tasks = plan_tasks(jobs, max_batch)
+    if workers is None:
+        workers = default_workers()
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise QuadrigError(f"workers {workers!r} must be a whole number >= 1")
+    if progress is None:
+        progress = sys.stderr.isatty()
+    bar = _progress(len(jobs), progress)
+    try:
+        if scheduler is not None:
+            chunks = _run_dask(tasks, scheduler, factory, metrics, bar)
+        elif workers == 1 or len(tasks) == 1:
+            chunks = []
+            for t in tasks:
+                chunks.append(run_task(t, factory, metrics))
+                bar(len(t.jobs))
+        else:
+            chunks = _run_processes(tasks, workers, factory, metrics, bar)
+    finally:
+        bar(None)
+    rows = [r for c in chunks for r in c]
+    rows.sort(key=lambda r: r["job_id"])
+    return SweepTable(rows)
+
+
+def _progress(total: int, enabled: bool) -> Callable[[int | None], None]:
+    """A callable advancing a tqdm bar on stderr by n runs; ``None`` closes it."""
+    if not enabled:
+        return lambda n: None
+    from tqdm import tqdm
+
+    bar = tqdm(total=total, unit="run", file=sys.stderr, smoothing=0.1)
+
+    def advance(n: int | None) -> None:
+        if n is None:
+            bar.close()
+        else:
+            bar.update(n)
+
+    return advance
+
+
+_POOL: dict[int, Any] = {}
+
+
+def _pool(workers: int) -> Any:
+    """A process pool of ``workers`` processes, kept for later sweeps (tuning calls the
+    engine once per search step; starting processes each time would cost more than the
+    runs). Workers keep their compiled plants between sweeps."""
+    ex = _POOL.get(workers)
+    if ex is None:
+        for old in _POOL.values():
+            old.shutdown(wait=False, cancel_futures=True)
+        _POOL.clear()
+        # forkserver: children start from a clean server process (no threads inherited
+        # from here, e.g. a Dask client), and the server preloads this module once.
+        method = "forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn"
+        # One BLAS thread per worker process: the processes already use every core, and
+        # idle BLAS threads spinning beside them slow the small linear algebra of the
+        # controllers (an explicit setting by the user wins).
+        for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+            os.environ.setdefault(var, "1")
+        ctx = mp.get_context(method)
+        if method == "forkserver":
+            ctx.set_forkserver_preload(["quadrig_mj.studies.engine"])
+        ex = _POOL[workers] = cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx)
+        if not getattr(_pool, "registered", False):
+            atexit.register(shutdown_pool)
+            _pool.registered = True  # type: ignore[attr-defined]
+    return ex
+
+
+def shutdown_pool() -> None:
+    """Stop the worker processes kept by :func:`run_sweep`."""
+    for ex in _POOL.values():
+        ex.shutdown(wait=True, cancel_futures=True)
+    _POOL.clear()
+
+
+def _run_processes(tasks: Sequence[Task], workers: int, factory: ControllerFactory,
+                   metrics: MetricsFn, bar: Callable[[int | None], None]) -> list[list[dict]]:
+    ex = _pool(workers)
+    out: dict[int, list[dict]] = {}
+    futs = {ex.submit(run_task, t, factory, metrics): t for t in tasks}
+    try:
+        for f in cf.as_completed(futs):
+            t = futs[f]
+            out[t.task_id] = f.result()
+            bar(len(t.jobs))
+    except BaseException as e:
+        for f in futs:
+            f.cancel()
+        if isinstance(e, (BrokenProcessPool, KeyboardInterrupt)):
+            # Interrupted: stop the workers now rather than after their current tasks.
+            for proc in list(getattr(ex, "_processes", {}).values()):
+                proc.terminate()
+            ex.shutdown(wait=False, cancel_futures=True)
+            _POOL.clear()
+        raise
+    return [out[t.task_id] for t in tasks]
+
+
+def _run_dask(tasks: Sequence[Task], scheduler: str, factory: ControllerFactory,
+              metrics: MetricsFn, bar: Callable[[int | None], None]) -> list[list[dict]]:
+    try:
+        from distributed import Client, as_completed
+    except ImportError:  # pragma: no cover - distributed is a dependency
+        raise QuadrigError("--scheduler needs the 'distributed' package") from None
+    if not isinstance(scheduler, str) or "://" not in scheduler:
+        raise QuadrigError(f"scheduler {scheduler!r} must be an address like tcp://HOST:PORT")
+    try:
+        client = Client(scheduler, timeout="10s")
+    except (OSError, TimeoutError, ValueError) as e:
+        raise QuadrigError(f"cannot connect to the Dask scheduler {scheduler}: "
+                           f"{str(e).splitlines()[0] if str(e) else type(e).__name__}") from None
+    out: dict[int, list[dict]] = {}
+    try:
+        tag = uuid.uuid4().hex
+        futs = client.map(run_task, list(tasks), factory=factory, metrics=metrics, pure=False,
+                          key=[f"quadrig-task-{tag}-{t.task_id}" for t in tasks])
+        by_key = {f.key: t for f, t in zip(futs, tasks)}
+        for f in as_completed(futs):
+            t = by_key[f.key]
+            out[t.task_id] = f.result()
+            bar(len(t.jobs))
+    finally:
+        client.close()
+    return [out[t.task_id] for t in tasks]
