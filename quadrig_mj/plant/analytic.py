@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from quadrig_mj.plant.model import ROTOR_DIRECTIONS, SPIN, RigParams
+from quadrig_mj.plant.params import ROTOR_DIRECTIONS, SPIN, RigParams
 
 # ----------------------------------------------------------------------------- lumped model
 

@@ -13,7 +13,6 @@ MuJoCo's own order is the nesting order: ``qpos = (psi, phi, theta, prop1..prop4
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import os
 from dataclasses import dataclass
@@ -24,82 +23,16 @@ import mujoco
 import numpy as np
 
 from quadrig_mj.errors import QuadrigError
+# Conventions and the parameter record live in the mujoco-free params module (the
+# controllers import them from there); re-exported here so existing imports keep working.
+from quadrig_mj.plant.params import (  # noqa: F401
+    AEROS, ANGLE_AXES, ANGLE_JOINTS, BODIES, MOTORS, PROP_JOINTS, ROTOR_DIRECTIONS,
+    ROTOR_SITES, SPIN, RigParams)
 
 #: Repository root (the package lives in ``<root>/quadrig_mj``).
 ROOT = Path(__file__).resolve().parents[2]
 #: Default rig model; ``QUADRIG_MODEL`` overrides it.
 DEFAULT_MODEL = ROOT / "models" / "rig.xml"
-
-ANGLE_JOINTS = ("phi", "theta", "psi")  # seed order
-PROP_JOINTS = ("prop1", "prop2", "prop3", "prop4")
-ROTOR_SITES = ("rotor1", "rotor2", "rotor3", "rotor4")
-MOTORS = ("motor1", "motor2", "motor3", "motor4")
-AEROS = ("aero1", "aero2", "aero3", "aero4")
-BODIES = ("yaw_ring", "tilt_ring", "frame", "prop1", "prop2", "prop3", "prop4")
-
-#: Joint axes required by the seed's conventions (in the parent body's frame).
-ANGLE_AXES = {"psi": (0.0, 0.0, 1.0), "phi": (1.0, 0.0, 0.0), "theta": (0.0, 1.0, 0.0)}
-#: Spin direction of each rotor about the frame's +z (rotors 2, 4 counter-clockwise).
-SPIN = np.array([-1.0, 1.0, -1.0, 1.0])
-#: Rotor positions in units of the arm length l (DESIGN.md, z up).
-ROTOR_DIRECTIONS = np.array([[1.0, 0.0], [0.0, -1.0], [-1.0, 0.0], [0.0, 1.0]])
-
-
-@dataclass(frozen=True)
-class RigParams:
-    """Physical parameters of the rig, read from the compiled model (SI units).
-
-    ``Ix, Iy, Iz`` are the inertias of the quadrotor assembly (frame, motors, propellers)
-    about the centre; the ``*_eff`` values add the gimbal rings that each joint also moves
-    at the zero pose, which is what an identification experiment on the rig would measure
-    and what the seed's lumped model should use.
-    """
-
-    mass_kg: float
-    gravity_m_s2: float
-    arm_m: float
-    Ix: float
-    Iy: float
-    Iz: float
-    Jp: float
-    Jt: float
-    prop_mass_kg: float
-    b: float  # thrust coefficient [N s^2]
-    d: float  # drag torque coefficient [N m s^2] (no lever arm: DESIGN.md misprint 2)
-    kv: float  # speed-loop gain of the motor actuators [N m s]
-    omega_min: float  # rotor speed limits [rad/s]
-    omega_max: float
-    motor_time_constant_s: float
-    yaw_ring_inertia: tuple[float, float, float]
-    tilt_ring_inertia: tuple[float, float, float]
-    frame_inertia: tuple[float, float, float]
-    timestep_s: float
-
-    @property
-    def omega_hover(self) -> float:
-        """Hover rotor speed sqrt(m g / (4 b)) [rad/s]."""
-        return math.sqrt(self.mass_kg * self.gravity_m_s2 / (4.0 * self.b))
-
-    @property
-    def Ix_eff(self) -> float:
-        return self.Ix + self.tilt_ring_inertia[0]
-
-    @property
-    def Iy_eff(self) -> float:
-        return self.Iy
-
-    @property
-    def Iz_eff(self) -> float:
-        return self.Iz + self.tilt_ring_inertia[2] + self.yaw_ring_inertia[2]
-
-    def as_dict(self) -> dict[str, float]:
-        out: dict[str, float] = {}
-        for f in dataclasses.fields(self):
-            out[f.name] = getattr(self, f.name)
-        out.update(omega_hover=self.omega_hover, Ix_eff=self.Ix_eff, Iy_eff=self.Iy_eff,
-                   Iz_eff=self.Iz_eff)
-        return out
-
 
 @dataclass(frozen=True)
 class Perturbation:
