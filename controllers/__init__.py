@@ -1,6 +1,12 @@
 """quadrig's controllers, one module each behind :class:`~quadrig_controllers.base.Controller`.
 
-Use :func:`make` to build one by its CLI name.
+Every shipped controller is a batch controller (``update(t, x (N, 6), omega (N, 4)) ->
+BatchCommand``; a single run is N = 1). Users' scalar controllers
+(:class:`~quadrig_controllers.base.ScalarController`) get the batch interface from
+:func:`~quadrig_controllers.base.as_batch`. Use :func:`make` to build one by its CLI name.
+
+Importing this package does not import MuJoCo: it needs only
+:mod:`quadrig_mj.plant.params`, :mod:`quadrig_mj.plant.analytic` and :mod:`quadrig_mj.errors`.
 """
 
 from __future__ import annotations
@@ -11,7 +17,7 @@ from typing import Any
 from quadrig_mj.plant.analytic import LumpedParams
 from quadrig_mj.errors import QuadrigError
 
-from .base import Command, Controller
+from .base import BatchCommand, Command, Controller, PerRun, ScalarController, as_batch
 from .feedback_linearization import FeedbackLinearizationController
 from .gain_scheduled import GainScheduledController
 from .lqr import LQRController
@@ -25,7 +31,8 @@ CLASSES: dict[str, type[Controller]] = {
                         FeedbackLinearizationController, SlidingModeController)
 }
 
-__all__ = ["CLASSES", "NAMES", "Command", "Controller", "make"]
+__all__ = ["CLASSES", "NAMES", "BatchCommand", "Command", "Controller", "PerRun",
+           "ScalarController", "as_batch", "make"]
 
 
 def make(name: str, model: LumpedParams, config: Mapping[str, Any] | None = None) -> Controller:

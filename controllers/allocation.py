@@ -39,40 +39,59 @@ import numpy as np
 
 from quadrig_mj.plant.analytic import LumpedParams, seed_torques
 
-from .base import Command, Controller
+from .base import BatchCommand, Controller, batch_inputs
+
+
+def rowwise_matvec(M: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """``M @ v`` for each row ``v[..., :]``, accumulated elementwise in a fixed order.
+
+    ``M`` (m, k) fixed matrix, ``v`` (..., k); returns (..., m). Unlike a BLAS ``gemm`` over
+    stacked rows, the rounding of each row does not depend on how many rows there are.
+    """
+    v = np.asarray(v)
+    out = v[..., 0:1] * M[:, 0]
+    for j in range(1, M.shape[1]):
+        out = out + v[..., j:j + 1] * M[:, j]
+    return out
 
 
 @dataclass(frozen=True)
 class Allocation:
-    """Result of one allocation.
+    """Result of one allocation, for torque requests of shape (..., 3) (e.g. (N, 3)).
 
     Attributes
     ----------
     omega:
-        Rotor speeds Omega_1..Omega_4 [rad/s], inside the rotor limits.
+        (..., 4) rotor speeds Omega_1..Omega_4 [rad/s], inside the rotor limits.
     thrust:
-        Rotor thrusts F_1..F_4 [N].
+        (..., 4) rotor thrusts F_1..F_4 [N].
     torque:
-        Torques (tau_x, tau_y, tau_z) the thrusts produce [N m] (= the request if unsaturated).
+        (..., 3) torques (tau_x, tau_y, tau_z) the thrusts produce [N m] (= the request if
+        unsaturated).
     tilt_scale:
-        Factor (0, 1] applied to the requested tilt torques (1 = not cut).
+        (...) factor in (0, 1] applied to the requested tilt torques (1 = not cut).
     yaw_clipped:
-        True when the yaw torque had to be cut.
+        (...) bool, True where the yaw torque had to be cut.
     """
 
     omega: np.ndarray
     thrust: np.ndarray
     torque: np.ndarray
-    tilt_scale: float
-    yaw_clipped: bool
+    tilt_scale: np.ndarray
+    yaw_clipped: np.ndarray
 
     @property
-    def saturated(self) -> bool:
-        return self.tilt_scale < 1.0 or self.yaw_clipped
+    def saturated(self) -> np.ndarray:
+        """(...) bool: the limits cut the request (tilt scaled or yaw clipped)."""
+        return (self.tilt_scale < 1.0) | self.yaw_clipped
 
 
 class Allocator:
-    """Frame torques -> rotor thrusts -> rotor speeds for one lumped model (see module doc)."""
+    """Frame torques -> rotor thrusts -> rotor speeds for one lumped model (see module doc).
+
+    Works on stacked requests: every array operation is elementwise (``np.where``,
+    ``np.minimum``, ...), no loop over rows, and a row's result never depends on the others.
+    """
 
     def __init__(self, model: LumpedParams) -> None:
         p = model
@@ -91,52 +110,51 @@ class Allocator:
         self.l = p.l
         self.d_over_b = p.d / p.b
 
-    def thrusts(self, torque: np.ndarray) -> tuple[np.ndarray, float, bool]:
-        """Thrusts [N] for ``torque`` = (tau_x, tau_y, tau_z) [N m], with the saturation policy.
+    def thrusts(self, torque: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Thrusts [N] for ``torque`` (..., 3) = (tau_x, tau_y, tau_z) [N m], with the policy.
 
-        Returns ``(F, tilt_scale, yaw_clipped)``.
+        Returns ``(F (..., 4), tilt_scale (...), yaw_clipped (...) bool)``.
         """
-        tx, ty, tz = (float(v) for v in torque)
+        torque = np.asarray(torque, dtype=float)
+        tx, ty, tz = torque[..., 0], torque[..., 1], torque[..., 2]
         T, fmin, fmax = self.total_thrust, self.f_min, self.f_max
-        F = self.inverse @ np.array([tx, ty, tz, T])
-        if F.min() >= fmin and F.max() <= fmax:
-            return F, 1.0, False
+        v = np.stack([tx, ty, tz, np.full_like(tx, T)], axis=-1)
+        F_free = rowwise_matvec(self.inverse, v)
+        free = (F_free.min(axis=-1) >= fmin) & (F_free.max(axis=-1) <= fmax)
         d13, d24 = ty / self.l, tx / self.l  # F3 - F1, F4 - F2
-        a, c = abs(d13), abs(d24)
-        # Largest common tilt factor for which some S13 keeps all four thrusts feasible.
-        lam = 1.0
-        if a > 0:
-            lam = min(lam, (fmax - fmin) / a)
-        if c > 0:
-            lam = min(lam, (fmax - fmin) / c)
-        if a + c > 0:
-            lam = min(lam, (T - 4 * fmin) / (a + c), (4 * fmax - T) / (a + c))
+        a, c = np.abs(d13), np.abs(d24)
+        # Largest common tilt factor for which some S13 keeps all four thrusts feasible
+        # (a bound with a zero denominator is +inf, i.e. does not bind).
+        with np.errstate(divide="ignore", invalid="ignore"):
+            lam = np.minimum(1.0, np.minimum((fmax - fmin) / a, (fmax - fmin) / c))
+            lam = np.minimum(lam, np.minimum((T - 4 * fmin) / (a + c), (4 * fmax - T) / (a + c)))
         d13, d24, a, c = lam * d13, lam * d24, lam * a, lam * c
-        lo = max(2 * fmin + a, T - 2 * fmax + c)
-        hi = min(2 * fmax - a, T - 2 * fmin - c)
+        lo = np.maximum(2 * fmin + a, T - 2 * fmax + c)
+        hi = np.minimum(2 * fmax - a, T - 2 * fmin - c)
         s13_wish = 0.5 * (T + tz / self.d_over_b)  # S13 - S24 = tau_z b / d
-        s13 = min(max(s13_wish, lo), hi)
+        s13 = np.minimum(np.maximum(s13_wish, lo), hi)
         s24 = T - s13
-        F = np.array([0.5 * (s13 - d13), 0.5 * (s24 - d24), 0.5 * (s13 + d13),
-                      0.5 * (s24 + d24)])
-        np.clip(F, fmin, fmax, out=F)  # rounding only: the interval keeps F feasible
-        return F, lam, s13 != s13_wish
+        F_sat = np.stack([0.5 * (s13 - d13), 0.5 * (s24 - d24), 0.5 * (s13 + d13),
+                          0.5 * (s24 + d24)], axis=-1)
+        np.clip(F_sat, fmin, fmax, out=F_sat)  # rounding only: the interval keeps F feasible
+        F = np.where(free[..., None], F_free, F_sat)
+        return F, np.where(free, 1.0, lam), ~free & (s13 != s13_wish)
 
     def __call__(self, torque: np.ndarray) -> Allocation:
-        """Allocate ``torque`` = (tau_x, tau_y, tau_z) [N m] to rotor speeds."""
+        """Allocate ``torque`` (..., 3) = (tau_x, tau_y, tau_z) [N m] to rotor speeds."""
         F, lam, yaw_cut = self.thrusts(torque)
         p = self.model
         omega = np.clip(np.sqrt(F / p.b), p.omega_min, p.omega_max)
-        return Allocation(omega=omega, thrust=F, torque=(self.matrix @ F)[:3],
+        return Allocation(omega=omega, thrust=F, torque=rowwise_matvec(self.matrix[:3], F),
                           tilt_scale=lam, yaw_clipped=yaw_cut)
 
 
 class TorqueController(Controller):
     """A controller that decides frame torques; the :class:`Allocator` turns them into speeds.
 
-    Subclasses implement :meth:`torques`. ``info`` gets the requested torques
-    ``tau_x, tau_y, tau_z`` [N m], the allocator's ``tilt_scale`` and ``yaw_clipped``, plus the
-    subclass's own entries.
+    Subclasses implement :meth:`torques` over N rows. ``info`` gets the requested torques
+    ``tau_x, tau_y, tau_z`` [N m], the allocator's ``tilt_scale`` [-] and ``yaw_clipped``
+    (0/1), each (N,), plus the subclass's own entries.
     """
 
     def __init__(self, model: LumpedParams, config: Mapping[str, Any] | None = None) -> None:
@@ -145,13 +163,31 @@ class TorqueController(Controller):
         self.inertia = np.array([model.Ix, model.Iy, model.Iz])
 
     def torques(self, t: float, x: np.ndarray,
-                omega: np.ndarray) -> tuple[np.ndarray, dict[str, float]]:
-        """Desired (tau_x, tau_y, tau_z) [N m] and extra info entries."""
+                omega: np.ndarray) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """Desired torques and extra info entries.
+
+        Parameters
+        ----------
+        t:
+            Time [s].
+        x:
+            (N, 6) frame states [rad, rad/s].
+        omega:
+            (N, 4) measured rotor speeds [rad/s].
+
+        Returns
+        -------
+        tau, info
+            (N, 3) torques (tau_x, tau_y, tau_z) [N m] and a dict of (N,) arrays.
+        """
         raise NotImplementedError
 
-    def update(self, t: float, x: np.ndarray, omega: np.ndarray) -> Command:
-        tau, info = self.torques(t, np.asarray(x, dtype=float), np.asarray(omega, dtype=float))
-        alloc = self.allocator(tau)
-        info.update(tau_x=float(tau[0]), tau_y=float(tau[1]), tau_z=float(tau[2]),
-                    tilt_scale=alloc.tilt_scale, yaw_clipped=float(alloc.yaw_clipped))
-        return Command(omega=alloc.omega, saturated=alloc.saturated, info=info)
+    def update(self, t: float, x: np.ndarray, omega: np.ndarray) -> BatchCommand:
+        x, omega = batch_inputs(x, omega)
+        with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+            tau, info = self.torques(t, x, omega)
+            alloc = self.allocator(tau)
+        info.update(tau_x=tau[:, 0].copy(), tau_y=tau[:, 1].copy(), tau_z=tau[:, 2].copy(),
+                    tilt_scale=np.asarray(alloc.tilt_scale, dtype=float),
+                    yaw_clipped=alloc.yaw_clipped.astype(float))
+        return BatchCommand(omega=alloc.omega, saturated=alloc.saturated, info=info)

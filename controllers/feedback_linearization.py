@@ -50,7 +50,11 @@ AXES = ("phi", "theta", "psi")
 
 
 def drift_accel(model: LumpedParams, x: np.ndarray, omega: np.ndarray) -> np.ndarray:
-    """Nonlinear part of eqs. 2.1-2.3 (accelerations without the rotor torques) [rad/s^2]."""
+    """Nonlinear part of eqs. 2.1-2.3 (accelerations without the rotor torques) [rad/s^2].
+
+    ``x`` (..., 6) frame states [rad, rad/s], ``omega`` (..., 4) measured rotor speeds
+    [rad/s]; returns (..., 3), elementwise over the leading axes.
+    """
     inertia = np.array([model.Ix, model.Iy, model.Iz])
     return seed_accel(model, x, omega) - seed_torques(model, omega) / inertia
 
@@ -58,7 +62,7 @@ def drift_accel(model: LumpedParams, x: np.ndarray, omega: np.ndarray) -> np.nda
 class FeedbackLinearizationController(TorqueController):
     """Computed-torque control on the seed's model with per-axis PD gains.
 
-    ``info``: ``v_phi, v_theta, v_psi`` (imposed accelerations) [rad/s^2] plus the
+    ``info`` (each (N,)): ``v_phi, v_theta, v_psi`` (imposed accelerations) [rad/s^2] plus the
     allocation entries of :class:`~quadrig_controllers.allocation.TorqueController`.
     """
 
@@ -82,7 +86,9 @@ class FeedbackLinearizationController(TorqueController):
         self.kd = np.array([c[f"kd_{a}"] for a in AXES])
 
     def torques(self, t: float, x: np.ndarray,
-                omega: np.ndarray) -> tuple[np.ndarray, dict[str, float]]:
-        v = -self.kp * x[:3] - self.kd * x[3:]
+                omega: np.ndarray) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """``tau = I (v - a(x, Omega))`` (N, 3) [N m] for ``x`` (N, 6), ``omega`` (N, 4)."""
+        v = -self.kp * x[:, :3] - self.kd * x[:, 3:]
         tau = self.inertia * (v - drift_accel(self.model, x, omega))
-        return tau, {"v_phi": float(v[0]), "v_theta": float(v[1]), "v_psi": float(v[2])}
+        return tau, {"v_phi": v[:, 0].copy(), "v_theta": v[:, 1].copy(),
+                     "v_psi": v[:, 2].copy()}

@@ -28,6 +28,17 @@ Hurwitz, so a failed Cholesky factorization (or a non-finite or singular solve) 
 iterate is not stabilizing; then -- and when Newton has not converged -- the step falls
 back to ``scipy.linalg.solve_continuous_are`` (and if even that fails, keeps the previous
 gain). ``info`` counts the fallbacks.
+
+Batch evaluation (N runs at once, each row bit for bit what it would be alone): the
+linearizations are accumulated elementwise over the rates and rotor speeds; the 21x21
+Lyapunov matrices of all rows are gathered from ``A - B K_0`` by fixed index tables (each
+entry is at most two of its entries, with factor 1 or 2) and solved by one stacked
+``np.linalg.solve`` (one LAPACK ``gesv`` per row); the small products ``B K``, ``K^T K``,
+``B^T P`` are stacked matmuls with an explicit batch axis; positive definiteness is a
+stacked Cholesky factorization (re-done row by row only when some row fails, to tell which).
+Rows whose Newton iteration has converged stop; only the unconverged ones continue, and
+the CARE fallback runs only for the rows that need it. ``fallback`` and ``fallbacks`` are
+per run.
 """
 
 from __future__ import annotations
@@ -39,25 +50,25 @@ from typing import Any, ClassVar
 
 import numpy as np
 import scipy.linalg
-from scipy.linalg import lapack
 
 from quadrig_mj.plant.analytic import LumpedParams, seed_linearization
 from quadrig_mj.errors import QuadrigError
 
-from .base import Command
-from .lqr import LQRController
+from .base import BatchCommand, batch_inputs
+from .lqr import LQRController, row_norm, row_sum_squares
 
 #: ``info['fallback']`` codes.
 NO_FALLBACK, CARE_FALLBACK, KEPT_PREVIOUS = 0, 1, 2
 
 
 class AffineLinearization:
-    """:func:`~quadrig_mj.plant.analytic.seed_linearization` evaluated as one matrix product.
+    """:func:`~quadrig_mj.plant.analytic.seed_linearization` evaluated as an affine sum.
 
     Eqs. 2.5-2.6 are affine in ``z = (phi_dot, theta_dot, psi_dot, Omega_1..Omega_4)`` (and
     independent of the angles), so ``[A | B] = C_0 + sum_j z_j C_j``. The ``C_j`` are sampled
     from ``seed_linearization`` itself at construction, and an off-grid probe checks that the
-    affine form reproduces it (raises ``QuadrigError`` otherwise).
+    affine form reproduces it (raises ``QuadrigError`` otherwise). The sum is accumulated
+    elementwise in a fixed order, so stacked rows do not change each other's rounding.
     """
 
     def __init__(self, model: LumpedParams) -> None:
@@ -70,6 +81,7 @@ class AffineLinearization:
 
         c0 = ab(np.zeros(7))
         self.G = np.column_stack([c0] + [ab(e) - c0 for e in np.eye(7)])  # (60, 8)
+        self._C = [np.ascontiguousarray(self.G[:, j]) for j in range(8)]
         probe = np.array([0.7, -1.3, 2.1, 150.0, 260.0, 90.0, 310.0])
         x = np.concatenate([[-0.4, 0.25, 1.0], probe[:3]])
         want = np.hstack(seed_linearization(model, x, probe[3:]))
@@ -79,13 +91,18 @@ class AffineLinearization:
                                "and rotor speeds; the fast evaluation does not apply")
 
     def __call__(self, x: np.ndarray, omega: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """A (6x6), B (6x4) at frame state ``x`` and rotor speeds ``omega``."""
-        z = np.empty(8)
-        z[0] = 1.0
-        z[1:4] = x[3:6]
-        z[4:] = omega
-        AB = (self.G @ z).reshape(6, 10)
-        return AB[:, :6], AB[:, 6:]
+        """A (..., 6, 6) [1/s, 1/s^2], B (..., 6, 4) [rad/s^2 per rad/s] at frame states
+        ``x`` (..., 6) [rad, rad/s] and rotor speeds ``omega`` (..., 4) [rad/s]."""
+        x = np.asarray(x, dtype=float)
+        omega = np.asarray(omega, dtype=float)
+        C = self._C
+        AB = C[0] + x[..., 3:4] * C[1]
+        for j in range(1, 3):
+            AB = AB + x[..., 3 + j:4 + j] * C[1 + j]
+        for j in range(4):
+            AB = AB + omega[..., j:j + 1] * C[4 + j]
+        AB = AB.reshape(AB.shape[:-1] + (6, 10))
+        return AB[..., :6], AB[..., 6:]
 
 
 @functools.cache
@@ -112,27 +129,99 @@ def _lyapunov_map(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return T.reshape(m * m, n * n), np.ravel_multi_index(iu, (n, n)), full.ravel()
 
 
-def solve_lyapunov_sym(Acl: np.ndarray, W: np.ndarray) -> tuple[np.ndarray, int]:
+@functools.cache
+def _lyapunov_gather(n: int) -> tuple[tuple[np.ndarray, np.ndarray], ...]:
+    """The sparse form of :func:`_lyapunov_map`: index tables to gather and add.
+
+    Every entry of ``M`` is a sum of a few entries of ``Acl`` times 1 or 2. Returns one
+    ``(index, factor)`` pair per term slot: ``M.flat = sum_k factor_k * Acl_ext[index_k]``
+    with ``Acl_ext`` the flattened ``Acl`` plus a trailing zero (the index of empty slots).
+    """
+    T = _lyapunov_map(n)[0]
+    nnz = (T != 0).sum(axis=1)
+    slots = []
+    for k in range(int(nnz.max())):
+        idx = np.full(T.shape[0], n * n)
+        fac = np.zeros(T.shape[0])
+        for r in range(T.shape[0]):
+            cols = np.flatnonzero(T[r])
+            if k < len(cols):
+                idx[r], fac[r] = cols[k], T[r, cols[k]]
+        slots.append((idx, fac))
+    return tuple(slots)
+
+
+def _solve_rows(M: np.ndarray, rhs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Stacked ``M x = rhs`` for M (N, m, m), rhs (N, m); ``(x, info)`` with info (N,) 0/1.
+
+    One LAPACK ``gesv`` per row; if some row is singular the rows are re-solved one at a
+    time (same routine, same bits) to find which (their x is NaN, info 1).
+    """
+    try:
+        return np.linalg.solve(M, rhs[..., None])[..., 0], np.zeros(len(M), dtype=int)
+    except np.linalg.LinAlgError:
+        pass
+    x = np.full(rhs.shape, np.nan)
+    info = np.zeros(len(M), dtype=int)
+    for i in range(len(M)):
+        try:
+            x[i] = np.linalg.solve(M[i:i + 1], rhs[i:i + 1, :, None])[0, :, 0]
+        except np.linalg.LinAlgError:
+            info[i] = 1
+    return x, info
+
+
+def positive_definite(P: np.ndarray) -> np.ndarray:
+    """(N,) bool: each symmetric P[i] (N, n, n) has a Cholesky factor (is positive definite).
+
+    One stacked factorization; only if it fails somewhere is each row factorized alone.
+    """
+    try:
+        np.linalg.cholesky(P)
+        return np.ones(len(P), dtype=bool)
+    except np.linalg.LinAlgError:
+        pass
+    ok = np.ones(len(P), dtype=bool)
+    for i in range(len(P)):
+        try:
+            np.linalg.cholesky(P[i])
+        except np.linalg.LinAlgError:
+            ok[i] = False
+    return ok
+
+
+def solve_lyapunov_sym(Acl: np.ndarray, W: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Symmetric ``P`` with ``Acl^T P + P Acl + W = 0`` (W symmetric); returns ``(P, info)``.
 
-    Solved as a linear system on the n(n+1)/2 unique entries (LAPACK ``gesv``); ``info``
-    is LAPACK's (0 = success, > 0 = singular, i.e. Acl has eigenvalues summing to zero).
+    ``Acl`` and ``W`` are (..., n, n) (a stack of problems or one). Solved as a linear
+    system on the n(n+1)/2 unique entries, built by gathering entries of ``Acl`` (no product
+    across rows) and solved by LAPACK ``gesv`` per problem; ``info`` (...) is 0 on success
+    and 1 if the system is singular (Acl has eigenvalues summing to zero; P is then NaN).
     """
-    n = Acl.shape[0]
-    T, upper, full = _lyapunov_map(n)
+    Acl = np.asarray(Acl, dtype=float)
+    W = np.asarray(W, dtype=float)
+    lead, n = Acl.shape[:-2], Acl.shape[-1]
+    _, upper, full = _lyapunov_map(n)
     m = len(upper)
-    M = (T @ Acl.ravel()).reshape(m, m)
-    _, _, p, info = lapack.dgesv(M, -W.take(upper), overwrite_a=True, overwrite_b=True)
-    return p.take(full).reshape(n, n), int(info)
+    a = Acl.reshape(-1, n * n)
+    a = np.concatenate([a, np.zeros((len(a), 1))], axis=1)
+    (idx, fac), *rest = _lyapunov_gather(n)
+    M = a[:, idx] * fac
+    for idx, fac in rest:
+        M = M + a[:, idx] * fac
+    rhs = -W.reshape(-1, n * n)[:, upper]
+    p, info = _solve_rows(M.reshape(-1, m, m), rhs)
+    return p[:, full].reshape(lead + (n, n)), info.reshape(lead)
 
 
 class GainScheduledController(LQRController):
     """LQR re-solved every step about the current state (see module doc).
 
-    ``info`` (besides :class:`LQRController`'s): ``gain_norm`` (||K||_F), ``riccati_iterations``
-    (Newton steps this control step), ``riccati_residual`` (bound on ||Ric(P)||_F / ||Q||_F),
-    ``fallback`` (0 none, 1 full CARE solve, 2 previous gain kept) and ``fallbacks`` (count
-    since reset). ``force_full_solve`` makes every step a full CARE solve (benchmark baseline).
+    ``info`` (each (N,), besides :class:`LQRController`'s): ``gain_norm`` (||K||_F)
+    [rad/s per state unit], ``riccati_iterations`` (Newton steps this control step),
+    ``riccati_residual`` (bound on ||Ric(P)||_F / ||Q||_F) [-], ``fallback`` (0 none, 1 full
+    CARE solve, 2 previous gain kept) and ``fallbacks`` (count since reset, per run).
+    ``force_full_solve`` makes every step a full CARE solve (benchmark baseline).
     """
 
     name = "gain-scheduled"
@@ -154,36 +243,61 @@ class GainScheduledController(LQRController):
         self.linearize = AffineLinearization(model)
         self.reset()
 
-    def reset(self) -> None:
-        self.P = self.P_hover.copy()
-        self.K = self.K_hover.copy()
-        self.fallbacks = 0
+    def reset(self, n: int = 1) -> None:
+        """Prepare ``n`` runs, each starting from the hover solution ``P_hover``, ``K_hover``."""
+        super().reset(n)
+        #: (n, 6, 6) Riccati solution of each run's last step.
+        self.P = np.tile(self.P_hover, (self.n, 1, 1))
+        #: (n, 4, 6) gain of each run's last step [rad/s per state unit].
+        self.K = np.tile(self.K_hover, (self.n, 1, 1))
+        #: (n,) fallbacks since reset, per run.
+        self.fallbacks = np.zeros(self.n, dtype=int)
 
     @property
     def gain(self) -> np.ndarray:
+        """The gains K (N, 4, 6) used by the last step [rad/s per state unit]."""
         return self.K
 
-    def _newton(self, A: np.ndarray, B: np.ndarray) -> tuple[np.ndarray | None, np.ndarray,
-                                                             int, float]:
-        """Warm-started Newton-Kleinman; ``(P or None if it failed, K, iterations, res)``."""
+    def _newton(self, A: np.ndarray, B: np.ndarray, P_prev: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Warm-started Newton-Kleinman on stacked rows (A (N,6,6), B (N,6,4), P_prev).
+
+        Returns ``(ok, P, K, iterations, res)``: ``ok`` (N,) True where it converged; P, K
+        are meaningful there only; iterations (N,) int; res (N,) the residual bound.
+        """
+        n = len(A)
         r, Q = self.r, self.Q
-        Bt_r = B.T * (1.0 / r)
-        K = Bt_r @ self.P
-        res = math.inf
+        Bt_r = B.transpose(0, 2, 1) * (1.0 / r)
+        K = Bt_r @ P_prev
+        P = np.full_like(P_prev, np.nan)
+        res = np.full(n, math.inf)
+        iters = np.zeros(n, dtype=int)
+        ok = np.zeros(n, dtype=bool)
+        rows = np.arange(n)  # the rows still iterating
         for it in range(1, self.max_iter + 1):
-            W = Q + r * (K.T @ K)
-            P, info = solve_lyapunov_sym(A - B @ K, W)
-            if info != 0 or not math.isfinite(P.sum()) or lapack.dpotrf(P)[1] != 0:
-                return None, K, it, math.inf
-            K_new = Bt_r @ P
-            dK = K_new - K
-            res = r * float(np.vdot(dK, dK))  # >= ||Ric(P)||_F (Newton-Kleinman identity)
-            K = K_new
-            if res <= self.tol:
-                return P, K, it, res
-        return None, K, self.max_iter, res
+            if len(rows) == 0:
+                break
+            Kr, Ar, Br = K[rows], A[rows], B[rows]
+            W = Q + r * (Kr.transpose(0, 2, 1) @ Kr)
+            Pr, info = solve_lyapunov_sym(Ar - Br @ Kr, W)
+            iters[rows] = it
+            good = (info == 0) & np.isfinite(Pr).all(axis=(1, 2))
+            if good.any():
+                good[good] = positive_definite(Pr[good])
+            res[rows[~good]] = math.inf  # not stabilizing: these rows stop and fall back
+            rows, Kr, Pr = rows[good], Kr[good], Pr[good]
+            K_new = Bt_r[rows] @ Pr
+            dK = K_new - Kr
+            # r ||dK||_F^2 >= ||Ric(P)||_F (Newton-Kleinman identity)
+            res[rows] = r * row_sum_squares(dK.reshape(len(dK), K.shape[1] * K.shape[2]))
+            K[rows], P[rows] = K_new, Pr
+            done = res[rows] <= self.tol
+            ok[rows[done]] = True
+            rows = rows[~done]
+        return ok, P, K, iters, res
 
     def _full_solve(self, A: np.ndarray, B: np.ndarray) -> tuple[np.ndarray | None, float]:
+        """One row's CARE by ``scipy.linalg.solve_continuous_are``; ``(P or None, ||Ric||_F)``."""
         try:
             P = scipy.linalg.solve_continuous_are(A, B, self.Q, self.R)
         except (np.linalg.LinAlgError, ValueError):
@@ -194,24 +308,36 @@ class GainScheduledController(LQRController):
         ric = A.T @ P + P @ A - PB @ PB.T / self.r + self.Q
         return P, float(np.linalg.norm(ric))
 
-    def update(self, t: float, x: np.ndarray, omega: np.ndarray) -> Command:
-        x = np.asarray(x, dtype=float)
-        A, B = self.linearize(x, omega)
-        fallback, iters = NO_FALLBACK, 0
-        P = None
-        if not self.force_full:
-            P, K, iters, res = self._newton(A, B)
-        if P is None:
-            fallback = CARE_FALLBACK
-            P, res = self._full_solve(A, B)
-            if P is None:
-                fallback, P, res = KEPT_PREVIOUS, self.P, math.nan
-                K = self.K
+    def update(self, t: float, x: np.ndarray, omega: np.ndarray) -> BatchCommand:
+        """Re-linearize and re-solve each run's CARE, then ``Omega = clip(Omega_ss - K x)``.
+
+        ``x`` (N, 6) [rad, rad/s], ``omega`` (N, 4) measured rotor speeds [rad/s]; N must be
+        the ``n`` of the last :meth:`reset`.
+        """
+        x, omega = batch_inputs(x, omega)
+        n = len(x)
+        if n != self.n:
+            raise ValueError(f"controller {self.name}: {n} rows but reset({self.n}) "
+                             f"(call reset({n}) first)")
+        with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
+            A, B = self.linearize(x, omega)
+            if self.force_full:
+                ok = np.zeros(n, dtype=bool)
+                P, K = np.full_like(self.P, np.nan), np.full_like(self.K, np.nan)
+                iters, res = np.zeros(n, dtype=int), np.full(n, math.inf)
             else:
-                K = B.T @ P / self.r
-            self.fallbacks += 1
+                ok, P, K, iters, res = self._newton(A, B, self.P)
+        fallback = np.where(ok, NO_FALLBACK, CARE_FALLBACK)
+        for i in np.flatnonzero(~ok):
+            Pi, res[i] = self._full_solve(A[i], B[i])
+            if Pi is None:
+                fallback[i], P[i], K[i], res[i] = KEPT_PREVIOUS, self.P[i], self.K[i], math.nan
+            else:
+                P[i], K[i] = Pi, B[i].T @ Pi / self.r
+        self.fallbacks = self.fallbacks + (~ok)
         self.P, self.K = P, K
-        info = {"gain_norm": math.sqrt(np.vdot(K, K)), "riccati_iterations": float(iters),
+        info = {"gain_norm": row_norm(K.reshape(n, -1)),
+                "riccati_iterations": iters.astype(float),
                 "riccati_residual": res / self.q_norm,
-                "fallback": float(fallback), "fallbacks": float(self.fallbacks)}
+                "fallback": fallback.astype(float), "fallbacks": self.fallbacks.astype(float)}
         return self._command(x, K, info)

@@ -15,12 +15,15 @@ linear plant (the 1/2 convention; without it both sides double). The weights are
 their ratios matter, so the tuner leaves ``r`` at 1.
 
 Rotor limits are enforced by clipping each commanded speed ``Omega_ss + u`` to
-``[omega_min, omega_max]`` (``Command.saturated`` reports it).
+``[omega_min, omega_max]`` (``BatchCommand.saturated`` reports it).
+
+Batch evaluation: ``u = -K x`` is accumulated per row over the six states elementwise
+(``u = x_0 K[:, 0] + ... + x_5 K[:, 5]``), not by a BLAS product across rows, so a row's
+command is bit for bit the same for any number of rows.
 """
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 from typing import Any, ClassVar
 
@@ -31,8 +34,8 @@ from quadrig_mj.plant.analytic import LumpedParams, hover_linearization
 from quadrig_mj.errors import QuadrigError
 
 from ._config import checked
-from .allocation import Allocator
-from .base import Command, Controller
+from .allocation import Allocator, rowwise_matvec
+from .base import BatchCommand, Controller, batch_inputs
 
 
 def lqr(A: np.ndarray, B: np.ndarray, Q: np.ndarray,
@@ -49,10 +52,35 @@ def lqr(A: np.ndarray, B: np.ndarray, Q: np.ndarray,
     return K, P
 
 
+def gain_times_state(K: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """``K x`` per row [rad/s]: ``K`` (4, 6) shared or (N, 4, 6) per row, ``x`` (N, 6).
+
+    Accumulated over the six states in a fixed order (elementwise), so each row's result
+    is independent of N.
+    """
+    u = x[:, 0:1] * K[..., 0]
+    for j in range(1, 6):
+        u = u + x[:, j:j + 1] * K[..., j]
+    return u
+
+
+def row_sum_squares(v: np.ndarray) -> np.ndarray:
+    """Sum of squares of each row of ``v`` (N, k), accumulated in a fixed order."""
+    s = v[:, 0] * v[:, 0]
+    for j in range(1, v.shape[1]):
+        s = s + v[:, j] * v[:, j]
+    return s
+
+
+def row_norm(v: np.ndarray) -> np.ndarray:
+    """Euclidean norm of each row of ``v`` (N, k), summed in a fixed order."""
+    return np.sqrt(row_sum_squares(v))
+
+
 class LQRController(Controller):
     """Fixed-gain LQR about hover: ``Omega = clip(Omega_ss - K x)``.
 
-    ``info``: ``u_norm`` (|Delta Omega| before clipping) [rad/s] and the torques
+    ``info`` (each (N,)): ``u_norm`` (|Delta Omega| before clipping) [rad/s] and the torques
     ``tau_x, tau_y, tau_z`` [N m] the clipped command produces in the controllers' model.
     """
 
@@ -83,18 +111,22 @@ class LQRController(Controller):
 
     @property
     def gain(self) -> np.ndarray:
-        """The gain K used by the last step (4x6) [rad/s per state unit]."""
+        """The gain K (4x6) [rad/s per state unit] (the same for every run)."""
         return self.K_hover
 
-    def _command(self, x: np.ndarray, K: np.ndarray, info: dict[str, float]) -> Command:
-        u = K @ x
-        u *= -1.0
-        wish = u + self.omega_ss
-        omega = np.minimum(np.maximum(wish, self.omega_lo), self.omega_hi)
-        tau = self.torque_of_omega2 @ (omega * omega)
-        info["u_norm"] = math.sqrt(u @ u)
-        info["tau_x"], info["tau_y"], info["tau_z"] = tau.tolist()
-        return Command(omega=omega, saturated=bool((omega != wish).any()), info=info)
+    def _command(self, x: np.ndarray, K: np.ndarray,
+                 info: dict[str, np.ndarray]) -> BatchCommand:
+        """Clipped ``Omega_ss - K x`` for ``x`` (N, 6), ``K`` (4, 6) or (N, 4, 6)."""
+        with np.errstate(invalid="ignore", over="ignore"):
+            u = -gain_times_state(K, x)
+            wish = u + self.omega_ss
+            omega = np.minimum(np.maximum(wish, self.omega_lo), self.omega_hi)
+            tau = rowwise_matvec(self.torque_of_omega2, omega * omega)
+            info["u_norm"] = row_norm(u)
+        info["tau_x"], info["tau_y"], info["tau_z"] = tau[:, 0], tau[:, 1], tau[:, 2]
+        return BatchCommand(omega=omega, saturated=(omega != wish).any(axis=1), info=info)
 
-    def update(self, t: float, x: np.ndarray, omega: np.ndarray) -> Command:
-        return self._command(np.asarray(x, dtype=float), self.K_hover, {})
+    def update(self, t: float, x: np.ndarray, omega: np.ndarray) -> BatchCommand:
+        """``Omega = clip(Omega_ss - K_hover x)`` for ``x`` (N, 6) [rad, rad/s] (see class)."""
+        x, omega = batch_inputs(x, omega)
+        return self._command(x, self.K_hover, {})

@@ -50,7 +50,7 @@ from .feedback_linearization import AXES, drift_accel
 class SlidingModeController(TorqueController):
     """Sliding-mode attitude regulation, per-axis ``alpha`` [1/s] and ``K`` [N m].
 
-    ``info``: ``s1, s2, s3`` (sliding variables) [rad/s] plus the allocation entries of
+    ``info`` (each (N,)): ``s1, s2, s3`` (sliding variables) [rad/s] plus the allocation entries of
     :class:`~quadrig_controllers.allocation.TorqueController`.
     """
 
@@ -83,17 +83,18 @@ class SlidingModeController(TorqueController):
         return self.k / self.inertia
 
     def sliding_variables(self, x: np.ndarray) -> np.ndarray:
-        """s = q_dot + alpha q [rad/s]."""
+        """s = q_dot + alpha q [rad/s]: (..., 3) for frame states ``x`` (..., 6)."""
         x = np.asarray(x, dtype=float)
-        return x[3:] + self.alpha * x[:3]
+        return x[..., 3:] + self.alpha * x[..., :3]
 
     def torques(self, t: float, x: np.ndarray,
-                omega: np.ndarray) -> tuple[np.ndarray, dict[str, float]]:
-        s = x[3:] + self.alpha * x[:3]
+                omega: np.ndarray) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """Sliding-mode torques (N, 3) [N m] for ``x`` (N, 6), ``omega`` (N, 4) (module doc)."""
+        s = self.sliding_variables(x)
         if self.boundary_layer > 0:
             sw = np.clip(s / self.boundary_layer, -1.0, 1.0)
         else:
             sw = np.sign(s)
-        tau = -self.inertia * (drift_accel(self.model, x, omega) + self.alpha * x[3:]) \
+        tau = -self.inertia * (drift_accel(self.model, x, omega) + self.alpha * x[:, 3:]) \
             - self.k * sw
-        return tau, {"s1": float(s[0]), "s2": float(s[1]), "s3": float(s[2])}
+        return tau, {"s1": s[:, 0].copy(), "s2": s[:, 1].copy(), "s3": s[:, 2].copy()}

@@ -76,42 +76,56 @@ CORRECTED = SeedConventions(yaw_lever=False, yaw_sign=-1.0)
 
 
 def net_rotor_speed(omega: np.ndarray) -> np.ndarray:
-    """Omega_r = O2 + O4 - O1 - O3 (works on the last axis)."""
-    omega = np.asarray(omega)
-    return omega @ SPIN
+    """Omega_r = O2 + O4 - O1 - O3 [rad/s] over the last axis (``omega`` (..., 4) [rad/s]).
+
+    Summed elementwise in a fixed order (no BLAS dot), so each row of a stacked ``omega``
+    gives the same bits as that row alone.
+    """
+    w = np.asarray(omega)
+    return SPIN[0] * w[..., 0] + SPIN[1] * w[..., 1] + SPIN[2] * w[..., 2] + SPIN[3] * w[..., 3]
 
 
 def seed_torques(p: LumpedParams, omega: np.ndarray,
                  conv: SeedConventions = CORRECTED) -> np.ndarray:
-    """Rotor torques on the frame (tau_x, tau_y, tau_z) [N m] per eqs. 2.1-2.3."""
+    """Rotor torques on the frame (tau_x, tau_y, tau_z) [N m] per eqs. 2.1-2.3.
+
+    ``omega`` (..., 4) rotor speeds [rad/s]; returns (..., 3), broadcasting over the
+    leading axes (a single run is ``omega`` of shape (4,)).
+    """
     w2 = np.asarray(omega) ** 2
     lever = p.l if conv.yaw_lever else 1.0
-    return np.array([p.l * p.b * (w2[3] - w2[1]),
-                     p.l * p.b * (w2[2] - w2[0]),
-                     conv.yaw_sign * lever * p.d * (w2[1] + w2[3] - w2[0] - w2[2])])
+    return np.stack([p.l * p.b * (w2[..., 3] - w2[..., 1]),
+                     p.l * p.b * (w2[..., 2] - w2[..., 0]),
+                     conv.yaw_sign * lever * p.d
+                     * (w2[..., 1] + w2[..., 3] - w2[..., 0] - w2[..., 2])], axis=-1)
 
 
 def seed_accel(p: LumpedParams, x: np.ndarray, omega: np.ndarray,
                conv: SeedConventions = CORRECTED) -> np.ndarray:
     """Angular accelerations (phi_ddot, theta_ddot, psi_ddot) of eqs. 2.1-2.3 [rad/s^2].
 
-    The seed treats the Euler-angle rates as body rates and ignores the angles.
+    The seed treats the Euler-angle rates as body rates and ignores the angles. ``x``
+    (..., 6) frame states [rad, rad/s], ``omega`` (..., 4) rotor speeds [rad/s]; returns
+    (..., 3), broadcasting over the leading axes. Elementwise arithmetic only, so a row of a
+    stacked call equals, bit for bit, the same row computed alone.
     """
-    _, _, _, dphi, dtheta, dpsi = np.asarray(x)
+    x = np.asarray(x)
+    dphi, dtheta, dpsi = x[..., 3], x[..., 4], x[..., 5]
     wr = net_rotor_speed(omega)
     tau = seed_torques(p, omega, conv)
-    return np.array([
-        dtheta * dpsi * (p.Iy - p.Iz) / p.Ix - p.Jp / p.Ix * dtheta * wr + tau[0] / p.Ix,
-        dphi * dpsi * (p.Iz - p.Ix) / p.Iy + p.Jp / p.Iy * dphi * wr + tau[1] / p.Iy,
-        dtheta * dphi * (p.Ix - p.Iy) / p.Iz + tau[2] / p.Iz,
-    ])
+    return np.stack([
+        dtheta * dpsi * (p.Iy - p.Iz) / p.Ix - p.Jp / p.Ix * dtheta * wr + tau[..., 0] / p.Ix,
+        dphi * dpsi * (p.Iz - p.Ix) / p.Iy + p.Jp / p.Iy * dphi * wr + tau[..., 1] / p.Iy,
+        dtheta * dphi * (p.Ix - p.Iy) / p.Iz + tau[..., 2] / p.Iz,
+    ], axis=-1)
 
 
 def seed_rhs(p: LumpedParams, x: np.ndarray, omega: np.ndarray,
              conv: SeedConventions = CORRECTED) -> np.ndarray:
-    """x_dot of the seed's model."""
+    """x_dot of the seed's model ((..., 6) from ``x`` (..., 6), ``omega`` (..., 4))."""
     x = np.asarray(x)
-    return np.concatenate([x[3:6], seed_accel(p, x, omega, conv)])
+    a = seed_accel(p, x, omega, conv)
+    return np.concatenate([np.broadcast_to(x[..., 3:6], a.shape), a], axis=-1)
 
 
 def seed_linearization(p: LumpedParams, x: np.ndarray, omega: np.ndarray,
