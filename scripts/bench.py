@@ -120,7 +120,7 @@ def closed_loop_us(sc: Scenario, repeat: int) -> dict[str, float]:
     rig = sc.build_rig()
     sim = best(lambda: simulate(sc, qc.make("lqr", model, {}), rig=rig), repeat) / n * 1e6
     ctrl = qc.make("lqr", model, {})
-    x, om = np.array([0.5, 0.3, -0.2, 0.0, 0.0, 0.0]), np.full(4, model.omega_hover)
+    x, om = np.array([[0.5, 0.3, -0.2, 0.0, 0.0, 0.0]]), np.full((1, 4), model.omega_hover)
     k = 5000
 
     def updates() -> None:
@@ -155,10 +155,10 @@ def sampled_ivp(rhs, x0: np.ndarray, ctrl, n: int, dt: float, method: str, rtol:
     om = np.full(4, ctrl.model.omega_hover)
     out = np.empty((n + 1, 6))
     out[0] = x
-    ctrl.reset()
+    ctrl.reset(1)
     lo, hi = ctrl.model.omega_min, ctrl.model.omega_max
     for k in range(n):
-        om = np.clip(ctrl.update(k * dt, x, om).omega, lo, hi)
+        om = np.clip(ctrl.update(k * dt, x[None], om[None]).omega[0], lo, hi)
         sol = solve_ivp(rhs, (k * dt, (k + 1) * dt), x, method=method, rtol=rtol, atol=atol,
                         args=(om,))
         x = sol.y[:, -1]

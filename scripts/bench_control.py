@@ -2,7 +2,7 @@
 
 All three run the same closed-loop scenario (``Scenario()``: the seed's initial state on
 the MuJoCo rig) through :func:`quadrig_mj.sim.loop.simulate`; only the time spent inside
-``controller.update`` is counted. The full-solve baseline is the gain-scheduled controller
+``controller.update`` (the batch interface with N = 1) is counted. The full-solve baseline is the gain-scheduled controller
 with ``force_full_solve`` (``scipy.linalg.solve_continuous_are`` every step), so both
 variants share the linearization and the control law. Also times the two ways of solving
 the 6x6 Lyapunov equation of a Newton-Kleinman step.
@@ -41,16 +41,23 @@ ITSE_TOLERANCE = 1e-3
 
 
 class Timed:
-    """Wraps a controller and records the wall time of every ``update`` call [s]."""
+    """Wraps a batch controller and records the wall time of every ``update`` call [s].
+
+    Itself a batch controller (``batch = True``), so the simulator does not wrap it.
+    """
+
+    batch = True
 
     def __init__(self, controller) -> None:
         self.controller = controller
         self.name = controller.name
+        self.model = controller.model
+        self.config = controller.config
         self.times: list[float] = []
 
-    def reset(self) -> None:
+    def reset(self, n: int = 1) -> None:
         self.times.clear()
-        self.controller.reset()
+        self.controller.reset(n)
 
     def update(self, t, x, omega):
         t0 = time.perf_counter()
@@ -84,11 +91,14 @@ def replay(model: LumpedParams, result, block: int = 250) -> tuple[np.ndarray, n
                                                  {"force_full_solve": True}))
     times = (np.empty(result.n), np.empty(result.n))
     clock = time.perf_counter
+    xs, oms = result.x[:, None, :], result.omega[:, None, :]  # one run: rows of N = 1
+    for ctrl in ctrls:
+        ctrl.reset(1)
     for k0 in range(0, result.n, block):
         for ctrl, ts in zip(ctrls, times):
             for k in range(k0, min(k0 + block, result.n)):
                 t0 = clock()
-                ctrl.update(result.t[k], result.x[k], result.omega[k])
+                ctrl.update(result.t[k], xs[k], oms[k])
                 ts[k] = clock() - t0
     return times
 

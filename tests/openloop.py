@@ -15,12 +15,12 @@ import math
 import numpy as np
 import pytest
 
-from quadrig_controllers.base import Command, Controller
+from quadrig_controllers.base import Command, ScalarController
 from quadrig_mj.plant.analytic import LumpedParams
 from quadrig_mj.plant.model import Rig
 
 
-class OpenLoop(Controller):
+class OpenLoop(ScalarController):
     name = "open-loop"
     defaults = {"omega": None, "fail_at": math.inf, "failure": "nan"}
 

@@ -20,10 +20,10 @@ from typing import Any
 
 import numpy as np
 
-from quadrig_controllers.base import Command, Controller
+from quadrig_controllers.base import Command, ScalarController
 
 
-class PD(Controller):
+class PD(ScalarController):
     name = "pd-test"
     defaults = {"kp": 1.2, "kd": 0.5, "kp_yaw": 0.05, "kd_yaw": 0.05}
 

@@ -383,3 +383,28 @@ def test_misprint6_gimbal_rings_enter_the_effective_inertias(rig, mj):
     mj.forward(np.array([hi, hi, 0, 0, 0, 0]), w0)
     M40 = mj.mass_matrix()
     assert abs(M40[f[2], f[2]] / M[f[2], f[2]] - 1) > 0.1
+
+
+def test_seed_model_broadcasts_over_rows_bit_for_bit(lumped):
+    """seed_torques, seed_accel, seed_rhs and net_rotor_speed on (N, ...) arrays: each row
+    equals the scalar call on that row exactly (elementwise arithmetic, no BLAS across rows),
+    also for a stack with two leading axes."""
+    rng = np.random.default_rng(21)
+    x = rng.uniform(-2.0, 2.0, (4, 5, 6))
+    w = rng.uniform(100.0, 350.0, (4, 5, 4))
+    for conv in (an.CORRECTED, an.PRINTED):
+        tau = an.seed_torques(lumped, w, conv)
+        acc = an.seed_accel(lumped, x, w, conv)
+        rhs = an.seed_rhs(lumped, x, w, conv)
+        assert tau.shape == acc.shape == (4, 5, 3) and rhs.shape == (4, 5, 6)
+        for i in range(4):
+            for j in range(5):
+                assert np.array_equal(tau[i, j], an.seed_torques(lumped, w[i, j], conv))
+                assert np.array_equal(acc[i, j], an.seed_accel(lumped, x[i, j], w[i, j], conv))
+                assert np.array_equal(rhs[i, j], an.seed_rhs(lumped, x[i, j], w[i, j], conv))
+    wr = an.net_rotor_speed(w)
+    assert wr.shape == (4, 5)
+    np.testing.assert_allclose(wr, w @ SPIN, rtol=1e-15, atol=1e-12)
+    # Scalar calls keep their shapes.
+    assert an.seed_accel(lumped, x[0, 0], w[0, 0]).shape == (3,)
+    assert np.ndim(an.net_rotor_speed(w[0, 0])) == 0

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from quadrig_controllers.base import Command, Controller
+from quadrig_controllers.base import Command, ScalarController
 from quadrig_mj.studies import sweep
 from quadrig_mj.plant.analytic import hover_linearization
 from quadrig_mj.errors import QuadrigError
@@ -20,7 +20,7 @@ from quadrig_mj.sim.loop import Scenario, simulate
 SHORT = Scenario(name="short", duration_s=0.6)
 
 
-class TestLQR(Controller):
+class TestLQR(ScalarController):
     """A plain LQR about hover (this file's own controller, independent of the package's)."""
 
     __test__ = False
