@@ -43,16 +43,13 @@ from .base import BatchCommand, Controller, batch_inputs
 
 
 def rowwise_matvec(M: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """``M @ v`` for each row ``v[..., :]``, accumulated elementwise in a fixed order.
+    """``M @ v`` for each row ``v[..., :]``: ``M`` (m, k) fixed, ``v`` (..., k) -> (..., m).
 
-    ``M`` (m, k) fixed matrix, ``v`` (..., k); returns (..., m). Unlike a BLAS ``gemm`` over
-    stacked rows, the rounding of each row does not depend on how many rows there are.
+    Computed as a stacked matmul with an explicit batch axis (one (m, k) x (k, 1) product
+    per row, the same shape for every number of rows), never as one BLAS ``gemm`` across
+    the rows, whose rounding could change with the number of rows.
     """
-    v = np.asarray(v)
-    out = v[..., 0:1] * M[:, 0]
-    for j in range(1, M.shape[1]):
-        out = out + v[..., j:j + 1] * M[:, j]
-    return out
+    return np.matmul(M, np.asarray(v)[..., None])[..., 0]
 
 
 @dataclass(frozen=True)

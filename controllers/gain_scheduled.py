@@ -30,7 +30,7 @@ back to ``scipy.linalg.solve_continuous_are`` (and if even that fails, keeps the
 gain). ``info`` counts the fallbacks.
 
 Batch evaluation (N runs at once, each row bit for bit what it would be alone): the
-linearizations are accumulated elementwise over the rates and rotor speeds; the 21x21
+linearizations are one (60, 8) x (8, 1) product per row (stacked matmul); the 21x21
 Lyapunov matrices of all rows are gathered from ``A - B K_0`` by fixed index tables (each
 entry is at most two of its entries, with factor 1 or 2) and solved by one stacked
 ``np.linalg.solve`` (one LAPACK ``gesv`` per row); the small products ``B K``, ``K^T K``,
@@ -67,8 +67,9 @@ class AffineLinearization:
     Eqs. 2.5-2.6 are affine in ``z = (phi_dot, theta_dot, psi_dot, Omega_1..Omega_4)`` (and
     independent of the angles), so ``[A | B] = C_0 + sum_j z_j C_j``. The ``C_j`` are sampled
     from ``seed_linearization`` itself at construction, and an off-grid probe checks that the
-    affine form reproduces it (raises ``QuadrigError`` otherwise). The sum is accumulated
-    elementwise in a fixed order, so stacked rows do not change each other's rounding.
+    affine form reproduces it (raises ``QuadrigError`` otherwise). Stacked states are
+    evaluated as one ``G z`` product per row (explicit batch axis), so rows do not change
+    each other's rounding.
     """
 
     def __init__(self, model: LumpedParams) -> None:
@@ -81,7 +82,6 @@ class AffineLinearization:
 
         c0 = ab(np.zeros(7))
         self.G = np.column_stack([c0] + [ab(e) - c0 for e in np.eye(7)])  # (60, 8)
-        self._C = [np.ascontiguousarray(self.G[:, j]) for j in range(8)]
         probe = np.array([0.7, -1.3, 2.1, 150.0, 260.0, 90.0, 310.0])
         x = np.concatenate([[-0.4, 0.25, 1.0], probe[:3]])
         want = np.hstack(seed_linearization(model, x, probe[3:]))
@@ -95,12 +95,11 @@ class AffineLinearization:
         ``x`` (..., 6) [rad, rad/s] and rotor speeds ``omega`` (..., 4) [rad/s]."""
         x = np.asarray(x, dtype=float)
         omega = np.asarray(omega, dtype=float)
-        C = self._C
-        AB = C[0] + x[..., 3:4] * C[1]
-        for j in range(1, 3):
-            AB = AB + x[..., 3 + j:4 + j] * C[1 + j]
-        for j in range(4):
-            AB = AB + omega[..., j:j + 1] * C[4 + j]
+        z = np.empty(np.broadcast_shapes(x.shape[:-1], omega.shape[:-1]) + (8, 1))
+        z[..., 0, 0] = 1.0
+        z[..., 1:4, 0] = x[..., 3:6]
+        z[..., 4:, 0] = omega
+        AB = np.matmul(self.G, z)[..., 0]
         AB = AB.reshape(AB.shape[:-1] + (6, 10))
         return AB[..., :6], AB[..., 6:]
 
@@ -277,21 +276,25 @@ class GainScheduledController(LQRController):
         for it in range(1, self.max_iter + 1):
             if len(rows) == 0:
                 break
-            Kr, Ar, Br = K[rows], A[rows], B[rows]
+            if len(rows) == n:  # every row (the usual case): no gathers
+                Kr, Ar, Br, Btr = K, A, B, Bt_r
+            else:
+                Kr, Ar, Br, Btr = K[rows], A[rows], B[rows], Bt_r[rows]
             W = Q + r * (Kr.transpose(0, 2, 1) @ Kr)
             Pr, info = solve_lyapunov_sym(Ar - Br @ Kr, W)
             iters[rows] = it
             good = (info == 0) & np.isfinite(Pr).all(axis=(1, 2))
             if good.any():
                 good[good] = positive_definite(Pr[good])
-            res[rows[~good]] = math.inf  # not stabilizing: these rows stop and fall back
-            rows, Kr, Pr = rows[good], Kr[good], Pr[good]
-            K_new = Bt_r[rows] @ Pr
+            if not good.all():  # not stabilizing: these rows stop and fall back
+                rows, Kr, Pr, Btr = rows[good], Kr[good], Pr[good], Btr[good]
+            K_new = Btr @ Pr
             dK = K_new - Kr
             # r ||dK||_F^2 >= ||Ric(P)||_F (Newton-Kleinman identity)
-            res[rows] = r * row_sum_squares(dK.reshape(len(dK), K.shape[1] * K.shape[2]))
+            res_r = r * row_sum_squares(dK.reshape(len(dK), K.shape[1] * K.shape[2]))
+            res[rows] = res_r
             K[rows], P[rows] = K_new, Pr
-            done = res[rows] <= self.tol
+            done = res_r <= self.tol
             ok[rows[done]] = True
             rows = rows[~done]
         return ok, P, K, iters, res

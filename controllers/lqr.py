@@ -17,9 +17,9 @@ their ratios matter, so the tuner leaves ``r`` at 1.
 Rotor limits are enforced by clipping each commanded speed ``Omega_ss + u`` to
 ``[omega_min, omega_max]`` (``BatchCommand.saturated`` reports it).
 
-Batch evaluation: ``u = -K x`` is accumulated per row over the six states elementwise
-(``u = x_0 K[:, 0] + ... + x_5 K[:, 5]``), not by a BLAS product across rows, so a row's
-command is bit for bit the same for any number of rows.
+Batch evaluation: ``u = -K x`` is one small product per row (a stacked matmul with an
+explicit batch axis), not one BLAS product across rows, so a row's command is bit for bit
+the same for any number of rows.
 """
 
 from __future__ import annotations
@@ -55,25 +55,19 @@ def lqr(A: np.ndarray, B: np.ndarray, Q: np.ndarray,
 def gain_times_state(K: np.ndarray, x: np.ndarray) -> np.ndarray:
     """``K x`` per row [rad/s]: ``K`` (4, 6) shared or (N, 4, 6) per row, ``x`` (N, 6).
 
-    Accumulated over the six states in a fixed order (elementwise), so each row's result
-    is independent of N.
+    A stacked matmul with an explicit batch axis (one (4, 6) x (6, 1) product per row), so
+    each row's result is independent of N (unlike ``x @ K.T``, a BLAS ``gemm`` across rows).
     """
-    u = x[:, 0:1] * K[..., 0]
-    for j in range(1, 6):
-        u = u + x[:, j:j + 1] * K[..., j]
-    return u
+    return np.matmul(K, x[:, :, None])[..., 0]
 
 
 def row_sum_squares(v: np.ndarray) -> np.ndarray:
-    """Sum of squares of each row of ``v`` (N, k), accumulated in a fixed order."""
-    s = v[:, 0] * v[:, 0]
-    for j in range(1, v.shape[1]):
-        s = s + v[:, j] * v[:, j]
-    return s
+    """Sum of squares of each row of ``v`` (N, k): one (1, k) x (k, 1) product per row."""
+    return np.matmul(v[:, None, :], v[:, :, None])[:, 0, 0]
 
 
 def row_norm(v: np.ndarray) -> np.ndarray:
-    """Euclidean norm of each row of ``v`` (N, k), summed in a fixed order."""
+    """Euclidean norm of each row of ``v`` (N, k) (see :func:`row_sum_squares`)."""
     return np.sqrt(row_sum_squares(v))
 
 
