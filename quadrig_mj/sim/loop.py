@@ -450,7 +450,10 @@ class _Group:
 
     def __init__(self, controller: Any, ids: list[int]) -> None:
         self.source = controller
-        self.ctrl = as_batch(controller)
+        try:
+            self.ctrl = as_batch(controller)
+        except TypeError as e:
+            raise QuadrigError(str(e)) from None
         self.ids = np.array(ids)
         self.name = getattr(controller, "name", type(controller).__name__)
         self.info: dict[str, np.ndarray] = {}
