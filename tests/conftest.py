@@ -1,6 +1,11 @@
-"""Shared fixtures for the model tests: the compiled rig and MuJoCo-side evaluations."""
+"""Shared fixtures: a scratch working directory, the compiled rig, MuJoCo-side evaluations."""
 
 from __future__ import annotations
+
+import os
+import shutil
+import tempfile
+from pathlib import Path
 
 import mujoco
 import numpy as np
@@ -8,6 +13,45 @@ import pytest
 
 from quadrig_mj.plant.model import Rig, load_rig
 from quadrig_mj.plant.rotor import RotorDrive
+
+#: The source checkout the tests run from (for its committed docs and scripts only; the
+#: package's own files are found through quadrig_mj.resources).
+REPO = Path(__file__).resolve().parents[1]
+
+
+_HYPOTHESIS_HOME: str | None = None
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    """Hypothesis caches into ``<cwd at import>/.hypothesis`` (already fixed when pytest
+    starts, and written during collection): a scratch directory instead of the checkout."""
+    global _HYPOTHESIS_HOME
+    from hypothesis.configuration import set_hypothesis_home_dir
+
+    _HYPOTHESIS_HOME = tempfile.mkdtemp(prefix="quadrig-tests-hypothesis-")
+    set_hypothesis_home_dir(_HYPOTHESIS_HOME)
+
+
+def pytest_unconfigure(config: pytest.Config) -> None:
+    if _HYPOTHESIS_HOME is not None:
+        shutil.rmtree(_HYPOTHESIS_HOME, ignore_errors=True)
+
+
+@pytest.fixture(autouse=True, scope="session")
+def _session_in_a_scratch_directory(tmp_path_factory: pytest.TempPathFactory):
+    """Session- and module-scoped fixtures run in a scratch directory, not the checkout:
+    default outputs (``runs/``, ``compare/``, ``sweep/``, ``tuned.toml``) and MuJoCo's
+    ``MUJOCO_LOG.TXT`` go to the current directory."""
+    old = os.getcwd()
+    os.chdir(tmp_path_factory.mktemp("cwd"))
+    yield
+    os.chdir(old)
+
+
+@pytest.fixture(autouse=True)
+def _in_a_scratch_directory(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Every test runs with its own ``tmp_path`` as the current directory."""
+    monkeypatch.chdir(tmp_path)
 
 
 @pytest.fixture(scope="session")

@@ -6,11 +6,11 @@ import json
 import subprocess
 import sys
 
-from quadrig_mj.plant.model import ROOT
+from conftest import REPO
 
 
 def test_example_study_itse_scales_with_tilt_squared() -> None:
-    r = subprocess.run([sys.executable, str(ROOT / "scripts" / "example_study.py"),
+    r = subprocess.run([sys.executable, str(REPO / "scripts" / "example_study.py"),
                         "--tilts", "0.005", "0.01", "--duration", "3", "--json"],
                        capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr

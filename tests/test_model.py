@@ -16,8 +16,11 @@ import mujoco
 import numpy as np
 import pytest
 
-from quadrig_mj.plant.model import DEFAULT_MODEL, ROOT, SPIN, Perturbation, load_rig
+from quadrig_mj.plant.model import DEFAULT_MODEL, SPIN, Perturbation, load_rig
 from quadrig_mj.plant.rotor import RotorDrive
+from quadrig_mj.recording.render import SCENE_PATH
+
+from conftest import REPO
 
 #: DESIGN.md "Default parameters" (OS4): m [kg], l [m], Ix, Iy, Iz, Jp [kg m^2], b [N s^2],
 #: d [N m s^2]. Ix, Iy, Iz are of the whole moving quadrotor assembly (frame + propellers).
@@ -284,7 +287,7 @@ def test_perturbation_scales_exactly_the_named_parameters(rig):
 
 
 # ------------------------------------------------------------------ scene and viewer
-SCENE = ROOT / "models" / "scene.xml"
+SCENE = SCENE_PATH
 
 
 def test_scene_adds_nothing_physical(rig):
@@ -298,7 +301,7 @@ def test_scene_adds_nothing_physical(rig):
 
 
 def _load_view_script():
-    spec = importlib.util.spec_from_file_location("quadrig_view", ROOT / "scripts" / "view.py")
+    spec = importlib.util.spec_from_file_location("quadrig_view", REPO / "scripts" / "view.py")
     mod = importlib.util.module_from_spec(spec)
     sys.modules["quadrig_view"] = mod
     spec.loader.exec_module(mod)

@@ -9,7 +9,12 @@ from pathlib import Path
 import pytest
 
 from quadrig_mj.cli.main import main
-from quadrig_mj.report.reproduction import DOCS_DIR, TABLES, load_paper_reference
+from quadrig_mj.report.reproduction import TABLES, load_paper_reference
+
+from conftest import REPO
+
+#: The committed report, regenerated with `quadrig compare --docs`.
+DOCS_DIR = REPO / "docs"
 
 
 @pytest.fixture(scope="module")
@@ -26,7 +31,7 @@ def test_committed_tables_are_what_the_code_produces(regenerated: Path, name: st
     # difference means the code, model, scenarios or tuned gains changed without
     # `quadrig compare` being rerun.
     assert (regenerated / name).read_text() == (DOCS_DIR / name).read_text(), (
-        f"docs/{name} is stale: run `quadrig compare`")
+        f"docs/{name} is stale: run `quadrig compare --docs`")
 
 
 def test_figures_are_written_and_committed(regenerated: Path) -> None:

@@ -7,9 +7,10 @@ against LQR) and whether the run recovered; the runs are recorded like the repor
 
 Without ``--scenario`` it writes the analogs of the seed's Tables 2.1 and 2.2 (markdown
 and CSV, % differences against LQR, the paper's values in quoted columns, rankings
-compared), of Figures 2.3 and 2.4 (PNG) and ``reproduction.md`` into ``docs/`` (or
-``--out-dir``). Controllers use their
-tuned parameters (``controllers/tuned.toml``).
+compared), of Figures 2.3 and 2.4 (PNG) and ``reproduction.md`` into ``./compare/`` (or
+``--out-dir DIR``; ``--docs``: into the source checkout's ``docs/``, which is how the
+committed docs are regenerated). Controllers use their tuned parameters
+(``controllers/tuned.toml``).
 """
 
 from __future__ import annotations
@@ -26,9 +27,13 @@ from quadrig_mj.errors import QuadrigError
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("compare", help="run all controllers on both scenarios, write the "
-                       "tables, figures and docs/reproduction.md", description=__doc__)
-    p.add_argument("--out-dir", type=Path, default=None,
-                   help="output directory (default docs/)")
+                       "tables, figures and reproduction.md into ./compare", description=__doc__)
+    where = p.add_mutually_exclusive_group()
+    where.add_argument("--out-dir", type=Path, default=None,
+                       help="output directory (default ./compare)")
+    where.add_argument("--docs", action="store_true",
+                       help="write into the source checkout's docs/ (regenerates the "
+                       "committed docs/reproduction.md)")
     p.add_argument("--scenario", action="append", default=None, metavar="NAME",
                    help="compare on this scenario instead (built-in name or .toml; "
                    "repeatable; 'faults' = all fault scenarios); prints a table")
@@ -45,16 +50,21 @@ def run(args: argparse.Namespace) -> int:
     from quadrig_mj.report import reproduction as report
 
     if args.scenario is not None:
-        if args.out_dir is not None:
-            raise QuadrigError("compare: --out-dir writes the paper's report; it does not go "
-                               "with --scenario")
+        if args.out_dir is not None or args.docs:
+            raise QuadrigError("compare: --out-dir and --docs write the paper's report; they "
+                               "do not go with --scenario")
         return run_scenarios(args, args.scenario, args.gains, args.json)
     if args.json or args.gains != "tuned":
         raise QuadrigError("compare: --json and --gains go with --scenario")
 
-    out_dir = args.out_dir if args.out_dir is not None else report.DOCS_DIR
+    if args.docs:
+        from quadrig_mj.resources import checkout_docs_dir
+        out_dir = checkout_docs_dir()
+    else:
+        out_dir = args.out_dir if args.out_dir is not None else report.DEFAULT_OUT_DIR
+    from quadrig_mj.cli.recording import check_writable_dir, recording_mapper
+    check_writable_dir(out_dir, "--docs" if args.docs else "--out-dir")  # before the runs
     t0 = time.perf_counter()
-    from quadrig_mj.cli.recording import recording_mapper
     mapper, notes = recording_mapper(args)
     outputs = report.run_all(mapper)
     t_sim = time.perf_counter() - t0

@@ -1,10 +1,12 @@
 """``quadrig tune CONTROLLER``: search the controller's parameters for minimum ITSE.
 
 Deterministic (grid, then compass search; ``quadrig_mj.studies.tuning``) on the ``nominal``
-scenario by default, under the rotor limits. Writes the result into
-``controllers/tuned.toml`` (other controllers' entries are kept); with the default
-settings it reproduces the committed entry exactly. ``--check`` compares instead of
-writing and exits 1 on a difference.
+scenario by default, under the rotor limits. Writes the result into ``./tuned.toml`` (or
+``--out FILE``; other controllers' entries already in that file are kept); with the default
+settings it reproduces the committed entry of ``controllers/tuned.toml`` exactly. The
+controllers read only ``controllers/tuned.toml``: to change their gains, pass that file
+(``--out controllers/tuned.toml`` in a checkout). ``--check`` compares with ``--out FILE``
+(default: the gains the controllers use) instead of writing and exits 1 on a difference.
 """
 
 from __future__ import annotations
@@ -14,12 +16,15 @@ import sys
 import time
 from pathlib import Path
 
+#: Where ``quadrig tune`` writes without ``--out``: the current directory.
+DEFAULT_OUT = Path("tuned.toml")
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     from quadrig_controllers import NAMES
 
     p = sub.add_parser("tune", help="tune a controller for minimum ITSE, write "
-                       "controllers/tuned.toml", description=__doc__)
+                       "./tuned.toml (or --out)", description=__doc__)
     p.add_argument("controller", choices=NAMES + ("all",), help="controller, or all four")
     p.add_argument("--scenario", default=None,
                    help="tuning scenario (default nominal, the seed's)")
@@ -30,7 +35,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--no-regulation-checks", action="store_true",
                    help="do not require regulation from the tilt-range corners (quick tries)")
     p.add_argument("--out", type=Path, default=None,
-                   help="tuned-gains file (default controllers/tuned.toml)")
+                   help="tuned-gains file to write (default ./tuned.toml); with --check, "
+                   "the file to compare with (default: the controllers' tuned.toml)")
     p.add_argument("--check", action="store_true",
                    help="compare with the file instead of writing; exit 1 if it differs")
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
@@ -48,7 +54,10 @@ def run(args: argparse.Namespace) -> int:
     from quadrig_mj.sim.scenarios import load_scenario
     from quadrig_mj.studies.sweep import SweepMapper
 
-    path = args.out if args.out is not None else tuning.TUNED_PATH
+    if args.out is not None:
+        path = args.out
+    else:  # --check: the gains in use; writing: never into the installed package
+        path = tuning.TUNED_PATH if args.check else DEFAULT_OUT
     names = NAMES if args.controller == "all" else (args.controller,)
     spec = load_scenario(args.scenario or tuning.TUNING_SCENARIO)
     if not args.check:  # fail before tuning, not after; tune always replaces its file
@@ -66,8 +75,13 @@ def run(args: argparse.Namespace) -> int:
             settings = dataclasses.replace(settings, grid_points=args.grid_points)
         if args.no_regulation_checks:
             settings = dataclasses.replace(settings, regulation_checks=())
+        # start_from: the other controller's entry in the output file (e.g. just tuned by
+        # `tune all`), else the gains the controllers use
+        start = settings.start_from
+        source = (path if start and path.exists() and start in tuning.read_tuned_raw(path)
+                  else tuning.TUNED_PATH)
         t0 = time.perf_counter()
-        r = tuning.tune(name, spec, settings, progress=progress, tuned_path=path,
+        r = tuning.tune(name, spec, settings, progress=progress, tuned_path=source,
                         mapper=SweepMapper())
         wall = time.perf_counter() - t0
         params = ", ".join(f"{k} = {v!r}" for k, v in r.params.items())

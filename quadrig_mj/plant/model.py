@@ -24,11 +24,10 @@ import mujoco
 import numpy as np
 
 from quadrig_mj.errors import QuadrigError
+from quadrig_mj.resources import MODELS, resource_path
 
-#: Repository root (the package lives in ``<root>/quadrig_mj``).
-ROOT = Path(__file__).resolve().parents[2]
-#: Default rig model; ``QUADRIG_MODEL`` overrides it.
-DEFAULT_MODEL = ROOT / "models" / "rig.xml"
+#: Default rig model (``models/rig.xml``, package data); ``QUADRIG_MODEL`` overrides it.
+DEFAULT_MODEL = resource_path(MODELS, "rig.xml")
 
 ANGLE_JOINTS = ("phi", "theta", "psi")  # seed order
 PROP_JOINTS = ("prop1", "prop2", "prop3", "prop4")

@@ -28,7 +28,8 @@ import mujoco
 import numpy as np
 
 from quadrig_mj.errors import QuadrigError
-from quadrig_mj.plant.model import ANGLE_JOINTS, PROP_JOINTS, ROOT
+from quadrig_mj.plant.model import ANGLE_JOINTS, PROP_JOINTS
+from quadrig_mj.resources import MODELS, resource_path
 from quadrig_mj.recording.record import check_output, open_output
 from quadrig_mj.recording.reader import Recording
 
@@ -65,7 +66,7 @@ class VideoOptions:
 
 
 #: The scene around the rig: floor, stand, lights and the two cameras.
-SCENE_PATH = ROOT / "models" / "scene.xml"
+SCENE_PATH = resource_path(MODELS, "scene.xml")
 #: Camera names in the scene file for ``fixed`` and ``tracking``.
 SCENE_CAMERAS = {"fixed": "overview", "tracking": "tracking"}
 

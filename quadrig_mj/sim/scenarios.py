@@ -49,11 +49,12 @@ from typing import Any
 from quadrig_mj.plant.analytic import LumpedParams
 from quadrig_mj.errors import QuadrigError
 from quadrig_mj.sim.faults import REALISM_KEYS, realism_from_tables
-from quadrig_mj.plant.model import ROOT, Perturbation, load_nominal_params
+from quadrig_mj.plant.model import Perturbation, load_nominal_params
+from quadrig_mj.resources import SCENARIOS, package_dir
 from quadrig_mj.sim.loop import Scenario
 
-#: Directory of the built-in scenarios.
-SCENARIO_DIR = ROOT / "scenarios"
+#: Directory of the built-in scenarios (``scenarios/``, package data).
+SCENARIO_DIR = package_dir(SCENARIOS)
 #: The built-ins, in report order.
 PAPER = ("nominal", "uncertain")
 #: Hardware realism (docs/hardware.md) and the fault scenarios built on it.

@@ -41,11 +41,12 @@ from typing import Any
 
 from quadrig_mj.errors import QuadrigError
 from quadrig_mj.sim.metrics import SETTLE_TOL_RAD, Metrics
-from quadrig_mj.plant.model import ROOT
+from quadrig_mj.resources import CONTROLLERS, resource_path
 from quadrig_mj.sim.scenarios import ScenarioSpec, load_scenario
 
-#: The versioned file of tuned gains.
-TUNED_PATH = ROOT / "controllers" / "tuned.toml"
+#: The versioned file of tuned gains (``controllers/tuned.toml``, package data): what the
+#: controllers read; ``quadrig tune`` writes to ``./tuned.toml`` unless told otherwise.
+TUNED_PATH = resource_path(CONTROLLERS, "tuned.toml")
 #: Scenario the controllers are tuned on.
 TUNING_SCENARIO = "nominal"
 

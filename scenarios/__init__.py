@@ -1,0 +1,1 @@
+"""Package data: the built-in scenarios, one ``*.toml`` file each (see quadrig_mj.resources)."""
