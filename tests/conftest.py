@@ -32,6 +32,20 @@ def pytest_configure(config: pytest.Config) -> None:
     set_hypothesis_home_dir(_HYPOTHESIS_HOME)
 
 
+#: What quadrig (and MuJoCo) write into the current directory by default.
+DEFAULT_OUTPUTS = ("runs", "compare", "sweep", "tuned.toml", "MUJOCO_LOG.TXT", ".hypothesis")
+_PRESENT_AT_START = {name for name in DEFAULT_OUTPUTS if (REPO / name).exists()}
+
+
+def pytest_sessionfinish(session: pytest.Session, exitstatus: int) -> None:
+    """Fail the run if a test left a default output in the checkout."""
+    left = [n for n in DEFAULT_OUTPUTS if (REPO / n).exists() and n not in _PRESENT_AT_START]
+    if left:
+        session.config.get_terminal_writer().line(
+            f"\nthe tests left {', '.join(left)} in {REPO}: write to tmp_path", red=True)
+        session.exitstatus = pytest.ExitCode.TESTS_FAILED
+
+
 def pytest_unconfigure(config: pytest.Config) -> None:
     if _HYPOTHESIS_HOME is not None:
         shutil.rmtree(_HYPOTHESIS_HOME, ignore_errors=True)

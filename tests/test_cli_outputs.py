@@ -46,3 +46,10 @@ def test_recover_with_nothing_to_recover_is_an_error(tmp_path, capsys):
     line = _one_line_error(capsys, ["recover", str(src), "-o", str(dst)])
     assert "nothing recoverable" in line and str(src) in line
     assert not dst.exists()
+
+
+def test_compare_report_options_are_exclusive(capsys):
+    _one_line_error(capsys, ["compare", "--docs", "--scenario", "nominal"])
+    _one_line_error(capsys, ["compare", "--out-dir", "x", "--scenario", "nominal"])
+    assert main(["compare", "--docs", "--out-dir", "x"]) == 2  # argparse: exclusive
+    assert "not allowed with" in capsys.readouterr().err

@@ -87,3 +87,25 @@ def test_tune_command_writes_and_then_checks(tmp_path: Path,
     # A changed entry is reported (exit 1).
     out.write_text(re.sub(r"^itse = .*$", "itse = 1.0", written, count=1, flags=re.M))
     assert main(args + ["--check"]) == 1
+
+
+def test_tune_writes_into_the_current_directory_by_default(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """Without --out, ``tune`` writes ./tuned.toml (conftest: cwd = tmp_path), never the
+    controllers' tuned.toml; a start_from entry missing there comes from the latter."""
+    from quadrig_mj.cli.main import main
+    from quadrig_mj.studies.tuning import TUNED_PATH
+
+    before = TUNED_PATH.read_bytes()
+    sc = tmp_path / "short.toml"
+    sc.write_text("duration_s = 0.3\ncontrol_period_s = 0.001\n"
+                  "[initial]\nangles_rad = [0.1, 0.1, 0.0]\n")
+    args = ["--scenario", str(sc), "--max-evaluations", "2", "--grid-points", "1",
+            "--no-regulation-checks", "--quiet"]
+    assert main(["tune", "gain-scheduled", *args]) == 0  # starts from the installed lqr
+    assert "wrote tuned.toml" in capsys.readouterr().out
+    assert "[gain-scheduled.params]" in (tmp_path / "tuned.toml").read_text()
+    assert TUNED_PATH.read_bytes() == before
+    # --check without --out compares with the gains in use (these differ: exit 1).
+    assert main(["tune", "lqr", *args, "--check"]) == 1
+    assert f"DIFFERS FROM {TUNED_PATH}" in capsys.readouterr().out
