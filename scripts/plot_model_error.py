@@ -2,7 +2,8 @@
 
 Usage::
 
-    python scripts/plot_model_error.py [--out docs/figures/model_error.png]
+    python scripts/plot_model_error.py [--out FILE.png]   # default ./model_error.png
+    python scripts/plot_model_error.py --out docs/figures/model_error.png   # the docs figure
 
 Compares the seed's angular accelerations with the exact speed-locked ones
 (``ExactModel.locked_accel``, which tests/test_analytic.py checks against MuJoCo's own
@@ -119,7 +120,9 @@ def plot(r: dict[str, np.ndarray], out: Path) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--out", type=Path, default=ROOT / "docs" / "figures" / "model_error.png")
+    ap.add_argument("--out", type=Path, default=Path("model_error.png"),
+                    help="figure (default ./model_error.png; the docs' figure is "
+                    "docs/figures/model_error.png)")
     args = ap.parse_args(argv)
     r = compute()
     plot(r, args.out)
