@@ -28,11 +28,10 @@ from quadrig_mj.errors import QuadrigError
 from quadrig_mj.plant.params import (  # noqa: F401
     AEROS, ANGLE_AXES, ANGLE_JOINTS, BODIES, MOTORS, PROP_JOINTS, ROTOR_DIRECTIONS,
     ROTOR_SITES, SPIN, RigParams)
+from quadrig_mj.resources import MODELS, resource_path
 
-#: Repository root (the package lives in ``<root>/quadrig_mj``).
-ROOT = Path(__file__).resolve().parents[2]
-#: Default rig model; ``QUADRIG_MODEL`` overrides it.
-DEFAULT_MODEL = ROOT / "models" / "rig.xml"
+#: Default rig model (``models/rig.xml``, package data); ``QUADRIG_MODEL`` overrides it.
+DEFAULT_MODEL = resource_path(MODELS, "rig.xml")
 
 @dataclass(frozen=True)
 class Perturbation:

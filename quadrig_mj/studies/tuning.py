@@ -41,15 +41,16 @@ from typing import Any
 
 import quadrig_controllers as qc
 from quadrig_mj.errors import QuadrigError
-from quadrig_mj.plant.model import ROOT
+from quadrig_mj.resources import CONTROLLERS, resource_path
 from quadrig_mj.sim.loop import simulate
 from quadrig_mj.sim.metrics import SETTLE_TOL_RAD, Metrics, compute
 from quadrig_mj.sim.scenarios import ScenarioSpec, controllers_model, load_scenario
 from quadrig_mj.studies.engine import run_sweep
 from quadrig_mj.studies.jobs import Job
 
-#: The versioned file of tuned gains.
-TUNED_PATH = ROOT / "controllers" / "tuned.toml"
+#: The versioned file of tuned gains (``controllers/tuned.toml``, package data): what the
+#: controllers read; ``quadrig tune`` writes to ``./tuned.toml`` unless told otherwise.
+TUNED_PATH = resource_path(CONTROLLERS, "tuned.toml")
 #: Scenario the controllers are tuned on.
 TUNING_SCENARIO = "nominal"
 
