@@ -9,10 +9,8 @@ the rest of the file is dropped. The result is a complete, indexed file with sta
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
-
 from quadrig_mj.errors import QuadrigError
-from quadrig_mj.recording.reader import recover
+from quadrig_mj.recording.reader import RecoveryReport, recover
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -25,11 +23,13 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    rep = recover(args.file, args.out, force=args.force)
-    if rep.last_state_t_s is None:
-        Path(args.out).unlink(missing_ok=True)
-        raise QuadrigError(f"nothing recoverable in {args.file}: no complete chunk with rig "
-                           f"states in its first {rep.bytes_read} bytes ({rep.stopped})")
+    def accept(rep: RecoveryReport) -> None:  # before the output replaces anything
+        if rep.last_state_t_s is None:
+            raise QuadrigError(f"nothing recoverable in {args.file}: no complete chunk with "
+                               f"rig states in its first {rep.bytes_read} bytes "
+                               f"({rep.stopped})")
+
+    rep = recover(args.file, args.out, force=args.force, accept=accept)
     kept = ", ".join(f"{t} {n}" for t, n in sorted(rep.messages.items())) or "no messages"
     t = "no state" if rep.last_state_t_s is None else f"states up to t = {rep.last_state_t_s:.6g} s"
     how = "the file was complete" if rep.complete else f"the file ended early ({rep.stopped})"

@@ -1,14 +1,15 @@
 """``quadrig render RUN.mcap -o out.mp4``: an attitude video of a recorded run.
 
-Renders the recorded states headless (EGL) in ``models/scene.xml`` with the recording's
-own MJCF, and encodes H.264 MP4 as the frames come.
+Renders the recorded states headless (EGL) in ``models/scene.xml`` with the installed rig
+model (``--attached-model``: the MJCF attached to the recording, if it is self-contained),
+and encodes H.264 MP4 as the frames come.
 """
 
 from __future__ import annotations
 
 import argparse
 
-from quadrig_mj.recording.record import check_output
+from quadrig_mj.outputs import check_distinct, check_output
 from quadrig_mj.recording.reader import load_recording
 from quadrig_mj.recording.render import add_video_arguments, video_options, write_video
 
@@ -26,6 +27,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     opts = video_options(args)
     check_output(args.out, args.force)
+    check_distinct([("-o", args.out)], [("recording", args.file)])
     rec = load_recording(args.file)
     rep = write_video(rec, args.out, opts, force=args.force)
     print(f"wrote {rep.path}: {rep.frames} frames, {rep.width}x{rep.height} at {rep.fps:g} "

@@ -41,8 +41,10 @@ def run(args: argparse.Namespace) -> int:
     from quadrig_mj import api
     from quadrig_mj.sim.metrics import UNITS
 
-    if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
-        raise QuadrigError(f"--duration {args.duration!r} must be a finite number > 0")
+    from quadrig_mj.limits import check_duration
+
+    if args.duration is not None:
+        check_duration("--duration", args.duration)
     if args.initial is not None and not all(math.isfinite(a) for a in args.initial):
         raise QuadrigError(f"--initial {list(args.initial)!r} needs three finite angles")
     spec = api.load_scenario(args.scenario, initial_angles_rad=args.initial,

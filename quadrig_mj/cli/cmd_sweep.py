@@ -70,16 +70,17 @@ def run(args: argparse.Namespace) -> int:
     from quadrig_mj.studies import sweep
     from quadrig_mj.api import controller_config, load_scenario
 
-    if args.n < 1:
-        raise QuadrigError(f"--n {args.n} must be >= 1")
+    from quadrig_mj import limits
+
+    limits.check_count("--n", args.n, limits.MAX_SWEEP_PLANTS)
     if args.seed < 0:
         raise QuadrigError(f"--seed {args.seed} must be >= 0")
     if not (math.isfinite(args.spread) and 0 <= args.spread <= 1):
         raise QuadrigError(f"--spread {args.spread!r} must be in [0, 1]")
-    if args.workers is not None and args.workers < 1:
-        raise QuadrigError(f"--workers {args.workers} must be >= 1")
-    if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
-        raise QuadrigError(f"--duration {args.duration!r} must be a finite number > 0")
+    if args.workers is not None:
+        limits.check_count("--workers", args.workers, limits.MAX_WORKERS)
+    if args.duration is not None:
+        limits.check_duration("--duration", args.duration)
     names = _controllers(args.controllers)
     spec = load_scenario(args.scenario, duration_s=args.duration)
     configs = {n: controller_config(n, spec) for n in names}

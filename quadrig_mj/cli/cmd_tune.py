@@ -44,10 +44,18 @@ def run(args: argparse.Namespace) -> int:
 
     from quadrig_mj.studies import tuning
     from quadrig_mj.errors import QuadrigError
-    from quadrig_mj.recording.record import check_output
+    from quadrig_mj.outputs import check_output
     from quadrig_mj.sim.scenarios import load_scenario
     from quadrig_mj.studies.sweep import SweepMapper
 
+    from quadrig_mj import limits
+
+    if args.max_evaluations is not None:
+        limits.check_count("--max-evaluations", args.max_evaluations,
+                           limits.MAX_TUNE_EVALUATIONS, minimum=-(1 << 63))
+    if args.grid_points is not None:
+        limits.check_count("--grid-points", args.grid_points, limits.MAX_GRID_POINTS,
+                           minimum=-(1 << 63))  # the lower bounds: tuning.SearchSettings
     path = args.out if args.out is not None else tuning.TUNED_PATH
     names = NAMES if args.controller == "all" else (args.controller,)
     spec = load_scenario(args.scenario or tuning.TUNING_SCENARIO)

@@ -60,6 +60,24 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 130
     except BrokenPipeError:
         return 0
+    except OSError as e:  # the one place an OS error becomes the one-line error
+        print(f"quadrig: {os_error_line(e)}", file=sys.stderr)
+        return 2
+
+
+def os_error_line(e: OSError) -> str:
+    """``PATH: reason`` for an OS error (disk full, file too large, name too long, ...)."""
+    import errno
+
+    why = e.strerror or str(e) or type(e).__name__
+    hint = {errno.ENOSPC: "disk full", errno.EFBIG: "file size limit",
+            errno.EDQUOT: "disk quota"}.get(e.errno or 0)
+    if hint and hint not in why.lower():
+        why = f"{why} ({hint})"
+    names = [str(n) for n in (e.filename, e.filename2) if n is not None]
+    where = " -> ".join(names)
+    line = f"{where}: {why}" if where else f"{why}"
+    return " ".join(line.split())
 
 
 if __name__ == "__main__":

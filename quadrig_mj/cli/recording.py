@@ -17,7 +17,8 @@ from pathlib import Path
 from typing import Any
 
 from quadrig_mj.errors import QuadrigError
-from quadrig_mj.recording.record import Recorder, check_output
+from quadrig_mj.outputs import check_distinct, check_output
+from quadrig_mj.recording.record import Recorder
 
 #: Where recordings go when no ``--out`` is given (relative to the working directory).
 DEFAULT_DIR = Path("runs")
@@ -99,8 +100,10 @@ class RunRecording:
         elif out is not None or args.out is not None:
             self.path = Path(out if out is not None else args.out)
         else:
-            DEFAULT_DIR.mkdir(exist_ok=True)
+            _make_dir(DEFAULT_DIR, "the default recording directory")
             self.path = default_path(scenario, controller)
+        if not args.no_record:  # refused before the run, not after it
+            check_distinct([("--out", self.path), ("--video", self.video)])
         self.keep = not args.no_record
         self.recorder = None if self.path is None else Recorder(
             self.path, force=self.force or self._tmp is not None, metrics=metrics,
@@ -178,9 +181,9 @@ def recording_mapper(args: argparse.Namespace) -> tuple[Callable[..., Any], list
 
 
 def _make_dir(d: Path, option: str) -> None:
-    if d.exists() and not d.is_dir():
-        raise QuadrigError(f"{option} {d} is a file, not a directory")
     try:
+        if d.exists() and not d.is_dir():
+            raise QuadrigError(f"{option} {d} is a file, not a directory")
         d.mkdir(parents=True, exist_ok=True)
     except OSError as e:
         raise QuadrigError(f"{option}: cannot create directory {d}: {e.strerror or e}") from None

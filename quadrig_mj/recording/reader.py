@@ -10,20 +10,24 @@ message definitions beyond the field names.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import json
 import os
+import stat
+import threading
 from collections import defaultdict
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import mcap.stream_reader
 import numpy as np
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 from mcap.exceptions import InvalidMagic, McapError
 from mcap.reader import SeekingReader
-from mcap.records import Attachment, Channel, Footer, Message, Metadata, Schema
+from mcap.records import Attachment, Channel, Chunk, Footer, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 
 from quadrig_mj.errors import QuadrigError
@@ -37,8 +41,9 @@ from quadrig_mj.recording.record import (
     TOPIC_INFO,
     TOPIC_RESULT,
     TOPIC_STATE,
-    open_output,
 )
+from quadrig_mj.limits import MAX_CHUNK_BYTES, MAX_DECOMPRESSED_BYTES
+from quadrig_mj.outputs import AtomicOutput, check_distinct
 
 #: Channels a quadrig recording must have.
 REQUIRED_TOPICS = (TOPIC_STATE, TOPIC_COMMAND)
@@ -94,21 +99,106 @@ def _decode_meta(d: dict[str, str]) -> dict[str, Any]:
     return out
 
 
-def _open(path: str | os.PathLike[str]) -> Any:
+def open_regular(path: str | os.PathLike[str], what: str = "file") -> Any:
+    """Open ``path`` for binary reading if it is a regular file (else one-line error).
+
+    Opened non-blocking first, so a FIFO or a device is refused without waiting for a
+    writer; the type is checked on the open descriptor, so it cannot change in between.
+    """
     p = Path(path)
-    if not p.exists():
-        raise QuadrigError(f"{p}: no such file")
-    if p.is_dir():
-        raise QuadrigError(f"{p} is a directory, not an MCAP file")
+    flags = os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_NOCTTY", 0) \
+        | getattr(os, "O_CLOEXEC", 0)
     try:
-        f = open(p, "rb")
+        fd = os.open(p, flags)
+    except FileNotFoundError:
+        raise QuadrigError(f"{p}: no such file") from None
+    except IsADirectoryError:
+        raise QuadrigError(f"{p} is a directory, not {what}") from None
     except OSError as e:
         raise QuadrigError(f"cannot read {p}: {e.strerror or e}") from None
+    st = os.fstat(fd)
+    if not stat.S_ISREG(st.st_mode):
+        os.close(fd)
+        kind = ("a directory" if stat.S_ISDIR(st.st_mode) else
+                "a FIFO" if stat.S_ISFIFO(st.st_mode) else
+                "a device" if stat.S_ISCHR(st.st_mode) or stat.S_ISBLK(st.st_mode) else
+                "a socket" if stat.S_ISSOCK(st.st_mode) else "not a regular file")
+        raise QuadrigError(f"{p} is {kind}, not {what}")
+    if hasattr(os, "set_blocking"):
+        os.set_blocking(fd, True)
+    return os.fdopen(fd, "rb")
+
+
+def _open(path: str | os.PathLike[str]) -> Any:
+    p = Path(path)
+    f = open_regular(p, "an MCAP file")
     if f.read(len(MAGIC)) != MAGIC:
         f.close()
         raise QuadrigError(f"{p} is not an MCAP file (bad magic bytes)")
     f.seek(0)
     return f
+
+
+# ------------------------------------------------------------ bounded decompression
+class _Budget(threading.local):
+    total = 0
+    path = ""
+
+
+_budget = _Budget()
+
+
+def _bounded_chunk_data_stream(chunk: Chunk, validate_crc: bool = False) -> Any:
+    """``mcap.stream_reader.get_chunk_data_stream`` with a bound on what a chunk inflates to.
+
+    The declared ``uncompressed_size`` is checked against :data:`MAX_CHUNK_BYTES` (and the
+    running total of one read against :data:`MAX_DECOMPRESSED_BYTES`) before anything is
+    decompressed, and the decompressor reads at most the declared size plus one byte,
+    so a chunk that lies about its size cannot inflate further (a zstd bomb).
+    """
+    size = int(chunk.uncompressed_size)
+    if size > MAX_CHUNK_BYTES:
+        raise QuadrigError(f"{_budget.path}: a chunk declares {size} bytes uncompressed, "
+                           f"more than the limit of {MAX_CHUNK_BYTES} bytes "
+                           "(quadrig_mj/limits.py)")
+    _budget.total += size
+    if _budget.total > MAX_DECOMPRESSED_BYTES:
+        raise QuadrigError(f"{_budget.path}: its chunks declare more than "
+                           f"{MAX_DECOMPRESSED_BYTES} bytes uncompressed in all "
+                           "(the limit, quadrig_mj/limits.py)")
+    if chunk.compression == "zstd":
+        import io
+
+        import zstandard
+
+        with zstandard.ZstdDecompressor().stream_reader(io.BytesIO(chunk.data)) as r:
+            data = r.read(size + 1)
+        if len(data) != size:
+            raise McapError(f"chunk inflates to {'more' if len(data) > size else 'fewer'} "
+                            f"than its declared {size} bytes")
+        chunk = dataclasses.replace(chunk, compression="", data=data)
+    elif chunk.compression == "lz4":
+        raise McapError("lz4-compressed chunks are not read (quadrig writes zstd)")
+    return _unbounded_chunk_data_stream(chunk, validate_crc=validate_crc)
+
+
+_unbounded_chunk_data_stream = mcap.stream_reader.get_chunk_data_stream
+# The mcap readers (stream and seeking) decompress every chunk through this function.
+mcap.stream_reader.get_chunk_data_stream = _bounded_chunk_data_stream
+
+
+class _bounded_reads:
+    """Count the decompressed bytes of one read of ``path`` (see above)."""
+
+    def __init__(self, path: Any) -> None:
+        self.path = str(path)
+
+    def __enter__(self) -> None:
+        self._old = (_budget.total, _budget.path)
+        _budget.total, _budget.path = 0, self.path
+
+    def __exit__(self, *exc: Any) -> None:
+        _budget.total, _budget.path = self._old
 
 
 class _Decoder:
@@ -236,7 +326,8 @@ def _damaged_file_errors(fn: Any) -> Any:
     @functools.wraps(fn)
     def wrapper(path: Any, *args: Any, **kwargs: Any) -> Any:
         try:
-            return fn(path, *args, **kwargs)
+            with _bounded_reads(path):
+                return fn(path, *args, **kwargs)
         except QuadrigError:
             raise
         except Exception as e:  # noqa: BLE001 - see the docstring
@@ -346,28 +437,28 @@ def _records(f: Any) -> Iterator[Any]:
 
 
 @_damaged_file_errors
-def recover(src: str | os.PathLike[str], dst: str | os.PathLike[str], force: bool = False
-            ) -> RecoveryReport:
+def recover(src: str | os.PathLike[str], dst: str | os.PathLike[str], force: bool = False,
+            accept: Callable[[RecoveryReport], None] | None = None) -> RecoveryReport:
     """Rewrite the readable part of ``src`` as a complete, indexed MCAP file ``dst``.
 
     Every record before the first incomplete one is kept: schemas, channels, metadata,
     attachments and the messages of every complete chunk. A file without the
     ``quadrig.result`` metadata (a run that never finished) gets one with status
-    ``truncated``. ``dst`` is written next to its final name and renamed at the end.
+    ``truncated``. ``dst`` is written to a fresh temporary file next to it and renamed
+    at the end (:class:`quadrig_mj.outputs.AtomicOutput`); ``accept(report)`` may raise
+    to refuse the result, and then an existing ``dst`` is left as it was.
     """
     src, dst = Path(src), Path(dst)
-    if dst.exists() and not force:
-        raise QuadrigError(f"output {dst} exists (use --force to overwrite)")
-    tmp = dst.with_name(f".{dst.name}.partial")
-    out = open_output(tmp, force=True)
+    check_distinct([("output", dst)], [("recording", src)])
+    out = AtomicOutput(dst, force)  # checks dst; an old dst stays until the new one is done
     try:
-        report = _recover_into(src, out, dst)
+        report = _recover_into(src, out.file, dst)
+        if accept is not None:
+            accept(report)
     except BaseException:
-        out.close()
-        tmp.unlink(missing_ok=True)
+        out.discard()
         raise
-    out.close()
-    os.replace(tmp, dst)
+    out.commit()
     return report
 
 

@@ -61,6 +61,7 @@ from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 
 from quadrig_mj.errors import QuadrigError
+from quadrig_mj.outputs import AtomicOutput, check_output as _check_output
 from quadrig_mj.recording.mcapio import (
     BulkMcapWriter,
     Field,
@@ -171,32 +172,8 @@ def versions() -> dict[str, str]:
     return dict(_versions())
 
 
-def check_output(path: str | os.PathLike[str], force: bool) -> Path:
-    """Fail early (one line) if ``path`` cannot be written or exists without ``force``."""
-    p = Path(path)
-    if p.is_dir():
-        raise QuadrigError(f"output {p} is a directory")
-    if p.exists() and not force:
-        raise QuadrigError(f"output {p} exists (use --force to overwrite)")
-    parent = p.parent if str(p.parent) else Path(".")
-    if not parent.is_dir():
-        raise QuadrigError(f"cannot write {p}: directory {parent} does not exist")
-    if not os.access(parent, os.W_OK | os.X_OK):
-        raise QuadrigError(f"cannot write {p}: directory {parent} is not writable")
-    return p
-
-
-def open_output(path: str | os.PathLike[str], force: bool) -> Any:
-    """Open ``path`` for binary writing; never replaces a file unless ``force``."""
-    p = Path(path)
-    if p.is_dir():
-        raise QuadrigError(f"output {p} is a directory")
-    try:
-        return open(p, "wb" if force else "xb")
-    except FileExistsError:
-        raise QuadrigError(f"output {p} exists (use --force to overwrite)") from None
-    except OSError as e:
-        raise QuadrigError(f"cannot write {p}: {e.strerror or e}") from None
+# The one output helper (quadrig_mj.outputs); ``check_output`` is re-exported from here.
+check_output = _check_output
 
 
 def _ns(t_s: float) -> int:
@@ -458,8 +435,13 @@ class Recorder:
         self.metrics = metrics
         self.seed = seed
         self.extra = dict(metadata or {})
-        self._file = open_output(self.path, force)
         self._w: BulkMcapWriter | None = None
+        self._run: Any = None
+        self._done = True  # until the output is open: cleanup then has nothing to do
+        # A new file is created in place (a killed run leaves its flushed part there, for
+        # ``quadrig recover``); an existing one (--force) is replaced only at the end.
+        self._out = AtomicOutput(self.path, force, direct_if_new=True)
+        self._file = self._out.file
         self._done = False
         self._k = -1
         self._emitted = 0
@@ -554,20 +536,33 @@ class Recorder:
         return self
 
     def __exit__(self, exc_type: Any, exc: Any, tb: Any) -> None:
+        """Finish the file with status ``interrupted``; never raises on a half-started
+        recorder (a failure in :meth:`start` leaves no file behind)."""
         if self._done:
             return
-        if self._w is None:  # the run never started: leave no empty file behind
-            self._file.close()
-            self.path.unlink(missing_ok=True)
+        if self._w is None or self._run is None:  # the run never (fully) started
             self._done = True
+            self._out.discard()
+            return
+        if isinstance(exc, OSError) and exc.filename == str(self.path):
+            # Writing this file failed (disk full, size limit): keep what was flushed
+            # (recoverable) rather than write more into the failing file.
+            self._done = True
+            self._out.discard(keep_direct=True)
             return
         status = INTERRUPTED
         msg = "interrupted (SIGINT)" if exc_type is KeyboardInterrupt else (
             f"stopped by {exc_type.__name__}: {exc}" if exc_type else "stopped before the end")
         with _no_sigint():
             n = self._k + 1
-            self._emit(self._run, n)
-            self._close(status, msg, n, {})
+            try:
+                self._emit(self._run, n)
+                self._close(status, msg, n, {})
+            except BaseException:
+                self._done = True
+                self._out.discard(keep_direct=True)
+                if exc_type is None:
+                    raise
 
     # --------------------------------------------------------------- internals
     def _emit(self, run: Any, upto: int, final: bool = False) -> None:
@@ -644,8 +639,13 @@ class Recorder:
             "status": status, "message": message, "n_steps": str(n),
             "duration_s": repr(duration), "metrics": to_json(dict(metrics)),
             "wall_time_s": repr(time.perf_counter() - self._wall0)})
-        w.finish()
-        self._file.close()
+        try:
+            w.finish()
+            self._out.commit()
+        except BaseException:
+            self._done = True
+            self._out.discard(keep_direct=True)
+            raise
         self._done = True
         self.status = status
 

@@ -1,8 +1,12 @@
 """Headless attitude videos of recorded runs: MuJoCo offscreen rendering into H.264 MP4.
 
 The scene is ``models/scene.xml`` (floor, stand, lights, cameras) with its
-``rig.xml`` include replaced by the MJCF attached to the recording, the exact model the
-run used. Cameras: ``fixed`` is the scene's ``overview`` camera, ``tracking`` its
+``rig.xml`` include replaced by the installed rig model (``models/rig.xml``). A recording
+is untrusted data: the MJCF attached to it (the exact model the run used) is compiled only
+when asked (``attached_model=True``, ``render --attached-model``), and then only if it is
+self-contained and small (:func:`check_attached_mjcf`: no ``<include>``, no file
+references, no generators, bounded size); whichever model is used must have the rig's
+joints and sensors (:func:`check_rig_model`). Cameras: ``fixed`` is the scene's ``overview`` camera, ``tracking`` its
 ``tracking`` camera (it keeps rotor 1 in the centre as the frame tilts and yaws);
 ``camera="both"`` puts them side by side in one frame (two viewports, one read-back).
 Frame i shows the recorded state at or just before t = i / fps (no interpolation, so
@@ -28,8 +32,9 @@ import mujoco
 import numpy as np
 
 from quadrig_mj.errors import QuadrigError
-from quadrig_mj.plant.model import ANGLE_JOINTS, PROP_JOINTS, ROOT
-from quadrig_mj.recording.record import check_output, open_output
+from quadrig_mj import limits
+from quadrig_mj.outputs import AtomicOutput, check_distinct
+from quadrig_mj.plant.model import ANGLE_JOINTS, DEFAULT_MODEL, PROP_JOINTS, ROOT
 from quadrig_mj.recording.reader import Recording
 
 CAMERAS = ("fixed", "tracking", "both")
@@ -45,6 +50,8 @@ class VideoOptions:
     camera: str = "both"
     overlay: bool = True
     crf: int = 20
+    #: Compile the MJCF attached to the recording instead of the installed rig model.
+    attached_model: bool = False
 
     def __post_init__(self) -> None:
         for name in ("width", "height"):
@@ -70,10 +77,99 @@ SCENE_PATH = ROOT / "models" / "scene.xml"
 SCENE_CAMERAS = {"fixed": "overview", "tracking": "tracking"}
 
 
-def build_scene(mjcf: str, width: int, height: int,
-                scene_path: str | os.PathLike[str] | None = None) -> mujoco.MjModel:
-    """``models/scene.xml`` with its ``rig.xml`` include replaced by the recorded MJCF."""
+#: MJCF elements an attached model may use: the rig's own, plus harmless look and
+#: structure. Anything else (``include``, ``model``, ``replicate``, ``composite``,
+#: ``flexcomp``, ``hfield``, ``mesh``, ``texture``, ``plugin``, ...) is refused: they read
+#: files or multiply the model.
+MJCF_ELEMENTS = frozenset({
+    "mujoco", "compiler", "option", "flag", "size", "visual", "global", "quality",
+    "headlight", "map", "scale", "rgba", "statistic", "default", "custom", "numeric", "text",
+    "tuple", "element", "asset", "material", "worldbody", "body", "frame", "inertial",
+    "joint", "freejoint", "geom", "site", "camera", "light", "actuator", "motor", "general",
+    "position", "velocity", "sensor", "jointpos", "jointvel", "actuatorfrc", "framequat",
+    "gyro", "accelerometer", "keyframe", "key", "contact", "exclude", "pair", "equality",
+    "tendon", "fixed", "spatial"})
+#: Sensors the rig model must have (models/rig.xml); joints: ANGLE_JOINTS + PROP_JOINTS.
+RIG_SENSORS = ("enc_psi", "enc_phi", "enc_theta", "rate_psi", "rate_phi", "rate_theta",
+               "omega1", "omega2", "omega3", "omega4")
+
+
+def installed_mjcf() -> str:
+    """The installed rig model's MJCF text (``models/rig.xml``)."""
+    try:
+        return DEFAULT_MODEL.read_text()
+    except OSError as e:
+        raise QuadrigError(f"cannot read the rig model {DEFAULT_MODEL}: "
+                           f"{e.strerror or e}") from None
+
+
+def check_attached_mjcf(mjcf: str, where: str = "the recording's MJCF") -> None:
+    """Refuse (one line) an attached MJCF that reads files or would be costly to compile.
+
+    Checked before MuJoCo sees it: size (:data:`~quadrig_mj.limits.MAX_MJCF_BYTES`), no
+    DTD or entities, elements only from :data:`MJCF_ELEMENTS` and at most
+    :data:`~quadrig_mj.limits.MAX_MJCF_ELEMENTS` of them, no attribute naming a file or
+    directory (``file``, ``meshdir``, ``fileright``, ...).
+    """
+    import xml.etree.ElementTree as ET
+
+    size = len(mjcf.encode())
+    if size > limits.MAX_MJCF_BYTES:
+        raise QuadrigError(f"{where} has {size} bytes, more than the limit of "
+                           f"{limits.MAX_MJCF_BYTES} (quadrig_mj/limits.py)")
+    if "<!" in mjcf.replace("<!--", ""):
+        raise QuadrigError(f"{where} has a DTD, entity or CDATA section: refused")
+    try:
+        root = ET.fromstring(mjcf)
+    except ET.ParseError as e:
+        raise QuadrigError(f"{where} is not well-formed XML: {e}") from None
+    n = 0
+    for el in root.iter():
+        n += 1
+        if n > limits.MAX_MJCF_ELEMENTS:
+            raise QuadrigError(f"{where} has more than {limits.MAX_MJCF_ELEMENTS} elements "
+                               "(the limit, quadrig_mj/limits.py)")
+        tag = el.tag if isinstance(el.tag, str) else "?"
+        if tag not in MJCF_ELEMENTS:
+            raise QuadrigError(f"{where} uses <{tag}>, which an attached model may not "
+                               "(it could read files or grow the model)")
+        for k in el.attrib:
+            kl = k.lower()
+            if "file" in kl or kl.endswith("dir") or kl.endswith("path"):
+                raise QuadrigError(f"{where}: <{tag} {k}=...> references a file: refused")
+
+
+def check_rig_model(model: mujoco.MjModel, where: str) -> None:
+    """The model has the rig's joints (hinges) and sensors; a failed lookup is an error."""
+    O = mujoco.mjtObj
+    for n in ANGLE_JOINTS + PROP_JOINTS:
+        j = mujoco.mj_name2id(model, O.mjOBJ_JOINT, n)
+        if j < 0:
+            raise QuadrigError(f"{where} has no joint '{n}' (the rig's joints: "
+                               f"{', '.join(ANGLE_JOINTS + PROP_JOINTS)})")
+        if int(model.jnt_type[j]) != int(mujoco.mjtJoint.mjJNT_HINGE):
+            raise QuadrigError(f"{where}: joint '{n}' is not a hinge")
+    for n in RIG_SENSORS:
+        if mujoco.mj_name2id(model, O.mjOBJ_SENSOR, n) < 0:
+            raise QuadrigError(f"{where} has no sensor '{n}' (the rig's sensors: "
+                               f"{', '.join(RIG_SENSORS)})")
+    if model.ngeom > limits.MAX_MODEL_GEOMS:
+        raise QuadrigError(f"{where} has {model.ngeom} geoms, more than the limit of "
+                           f"{limits.MAX_MODEL_GEOMS} (quadrig_mj/limits.py)")
+
+
+def build_scene(mjcf: str | None, width: int, height: int,
+                scene_path: str | os.PathLike[str] | None = None, *,
+                trusted: bool = False) -> mujoco.MjModel:
+    """``models/scene.xml`` with its ``rig.xml`` include replaced by ``mjcf`` (``None``:
+    the installed rig model). Unless ``trusted``, ``mjcf`` must pass
+    :func:`check_attached_mjcf`; the result must pass :func:`check_rig_model`."""
     sp = Path(scene_path) if scene_path is not None else SCENE_PATH
+    where = "the installed rig model" if mjcf is None else "the recording's MJCF"
+    if mjcf is None:
+        mjcf, trusted = installed_mjcf(), True
+    if not trusted:
+        check_attached_mjcf(mjcf, where)
     try:
         scene_xml = sp.read_text()
     except OSError as e:
@@ -88,11 +184,11 @@ def build_scene(mjcf: str, width: int, height: int,
         model = spec.compile()
     except Exception as e:  # noqa: BLE001 - mujoco raises ValueError with details
         first = (str(e).strip().splitlines() or [type(e).__name__])[0]
-        raise QuadrigError(f"the recording's MJCF in {sp.name} does not compile: "
-                           f"{first}") from None
+        raise QuadrigError(f"{where} in {sp.name} does not compile: {first}") from None
     for cam in SCENE_CAMERAS.values():
         if mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, cam) < 0:
             raise QuadrigError(f"scene file {sp} lacks camera '{cam}'")
+    check_rig_model(model, where)
     return model
 
 
@@ -153,6 +249,7 @@ class FrameRenderer:
             self._views.append((cam, mujoco.MjrRect(i * w, 0, w, opts.height)))
         self._full = mujoco.MjrRect(0, 0, opts.width, opts.height)
         self._rgb = np.empty((opts.height, opts.width, 3), dtype=np.uint8)
+        check_rig_model(model, "the render model")  # a missing name is never index -1
         self._qa = [model.jnt_qposadr[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, n)]
                     for n in ANGLE_JOINTS]
         self._qp = [model.jnt_qposadr[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, n)]
@@ -205,7 +302,9 @@ def overlay_text(t_s: float, x: np.ndarray) -> tuple[str, str]:
 
 def iter_frames(rec: Recording, opts: VideoOptions) -> Iterator[np.ndarray]:
     """Rendered frames of ``rec``, one at a time (the same buffer is reused)."""
-    model = build_scene(rec.mjcf, opts.width, opts.height)
+    if opts.attached_model and not rec.mjcf:
+        raise QuadrigError(f"{rec.path} has no MJCF attachment (--attached-model)")
+    model = build_scene(rec.mjcf if opts.attached_model else None, opts.width, opts.height)
     idx = frame_indices(rec.t, opts.fps, rec.duration_s)
     title = (f"{rec.controller}", f"{rec.run.get('scenario_name', '')}") if opts.overlay \
         else None
@@ -232,14 +331,13 @@ def write_video(rec: Recording, path: str | os.PathLike[str], opts: VideoOptions
     p = Path(path)
     if p.suffix.lower() not in (".mp4", ".m4v", ".mov"):
         raise QuadrigError(f"video output {p} must end in .mp4 (H.264 in an MP4 container)")
-    check_output(p, force)
-    if len(rec.t) == 0 or not rec.mjcf:
-        raise QuadrigError(f"{rec.path}: no states or no MJCF attachment to render")
-    tmp = p.with_name(f".{p.stem}.partial{p.suffix}")
-    open_output(tmp, force=True).close()
+    check_distinct([("video output", p)], [("recording", rec.path)])
+    if len(rec.t) == 0:
+        raise QuadrigError(f"{rec.path}: no states to render")
     n = 0
+    out = AtomicOutput(p, force)  # a fresh temporary file, renamed when complete
     try:
-        container = av.open(str(tmp), mode="w", format="mp4")
+        container = av.open(out.file, mode="w", format="mp4")
         try:
             rate = Fraction(opts.fps).limit_denominator(1001)
             stream = container.add_stream("libx264", rate=rate)
@@ -256,16 +354,15 @@ def write_video(rec: Recording, path: str | os.PathLike[str], opts: VideoOptions
                 container.mux(packet)
         finally:
             container.close()
+        if n == 0:
+            raise QuadrigError(f"{rec.path}: {rec.duration_s} s at {opts.fps} fps is no frame")
+        out.commit()
     except (OSError, av.FFmpegError) as e:
-        tmp.unlink(missing_ok=True)
+        out.discard()
         raise QuadrigError(f"cannot write {p}: {getattr(e, 'strerror', None) or e}") from None
     except BaseException:
-        tmp.unlink(missing_ok=True)
+        out.discard()
         raise
-    if n == 0:
-        tmp.unlink(missing_ok=True)
-        raise QuadrigError(f"{rec.path}: {rec.duration_s} s at {opts.fps} fps is no frame")
-    os.replace(tmp, p)
     return VideoReport(path=p, frames=n, fps=opts.fps, width=opts.width, height=opts.height)
 
 
@@ -280,6 +377,9 @@ def add_video_arguments(p: argparse.ArgumentParser) -> None:
                    help=f"fixed, tracking, or both side by side (default {d.camera})")
     p.add_argument("--no-overlay", action="store_true",
                    help="no text overlay of time and angles")
+    p.add_argument("--attached-model", action="store_true",
+                   help="render with the MJCF attached to the recording (self-contained, "
+                   "checked) instead of the installed models/rig.xml")
 
 
 def video_options(args: argparse.Namespace) -> VideoOptions:
@@ -289,4 +389,5 @@ def video_options(args: argparse.Namespace) -> VideoOptions:
     except ValueError:
         raise QuadrigError(f"--size {args.size!r} must be WIDTHxHEIGHT, e.g. 640x360") from None
     return VideoOptions(width=w, height=h, fps=args.fps, camera=args.camera,
-                        overlay=not args.no_overlay)
+                        overlay=not args.no_overlay,
+                        attached_model=bool(getattr(args, "attached_model", False)))

@@ -40,6 +40,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
+import stat
 import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -48,6 +50,7 @@ from typing import Any
 
 from quadrig_mj.plant.analytic import LumpedParams
 from quadrig_mj.errors import QuadrigError
+from quadrig_mj.limits import MAX_EXTENDS_DEPTH, MAX_SCENARIO_BYTES, MAX_TOML_DEPTH, check_horizon
 from quadrig_mj.sim.faults import REALISM_KEYS, realism_from_tables
 from quadrig_mj.plant.model import ROOT, Perturbation, load_nominal_params
 from quadrig_mj.sim.loop import Scenario
@@ -123,14 +126,7 @@ def load_file(path: str | Path) -> ScenarioSpec:
 def _read_toml(p: Path, chain: tuple[Path, ...]) -> dict[str, Any]:
     """The file's tables; ``extends = "<built-in or path>"`` starts from another file's
     tables, which this file's keys replace (tables merged key by key, arrays replaced)."""
-    if not p.is_file():
-        raise QuadrigError(f"scenario file not found: {p}")
-    try:
-        data = tomllib.loads(p.read_text())
-    except (OSError, UnicodeDecodeError) as e:
-        raise QuadrigError(f"cannot read scenario file {p}: {e}") from None
-    except tomllib.TOMLDecodeError as e:
-        raise QuadrigError(f"scenario file {p} is not valid TOML: {e}") from None
+    data = _parse_toml(p)
     if "extends" not in data:
         return data
     base = data.pop("extends")
@@ -138,6 +134,9 @@ def _read_toml(p: Path, chain: tuple[Path, ...]) -> dict[str, Any]:
         raise QuadrigError(f"scenario {p}: extends = {base!r} must be a built-in scenario name "
                            "or a .toml path")
     bp = builtin_path(base) if base in BUILTINS else (p.parent / base)
+    if len(chain) >= MAX_EXTENDS_DEPTH:
+        raise QuadrigError(f"scenario {p}: extends = {base!r} is more than "
+                           f"{MAX_EXTENDS_DEPTH} files deep (quadrig_mj/limits.py)")
     if bp.resolve() in chain + (p.resolve(),):
         raise QuadrigError(f"scenario {p}: extends = {base!r} makes a cycle")
     merged = _read_toml(bp, chain + (p.resolve(),))
@@ -148,6 +147,69 @@ def _read_toml(p: Path, chain: tuple[Path, ...]) -> dict[str, Any]:
         else:
             merged[k] = v
     return merged
+
+
+def _read_bounded(p: Path) -> str:
+    """The text of a regular file of at most MAX_SCENARIO_BYTES (checked before reading:
+    a FIFO or device is refused without blocking, a huge file without reading it)."""
+    flags = os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_NOCTTY", 0) \
+        | getattr(os, "O_CLOEXEC", 0)
+    try:
+        fd = os.open(p, flags)
+    except FileNotFoundError:
+        raise QuadrigError(f"scenario file not found: {p}") from None
+    except OSError as e:
+        raise QuadrigError(f"cannot read scenario file {p}: {e.strerror or e}") from None
+    with os.fdopen(fd, "rb") as f:
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode):
+            raise QuadrigError(f"scenario file {p} is not a regular file")
+        if st.st_size > MAX_SCENARIO_BYTES:
+            raise QuadrigError(f"scenario file {p} has {st.st_size} bytes, more than the "
+                               f"limit of {MAX_SCENARIO_BYTES} (quadrig_mj/limits.py)")
+        os.set_blocking(fd, True)
+        try:
+            raw = f.read(MAX_SCENARIO_BYTES + 1)
+        except OSError as e:
+            raise QuadrigError(f"cannot read scenario file {p}: {e.strerror or e}") from None
+    if len(raw) > MAX_SCENARIO_BYTES:
+        raise QuadrigError(f"scenario file {p} is longer than the limit of "
+                           f"{MAX_SCENARIO_BYTES} bytes (quadrig_mj/limits.py)")
+    try:
+        return raw.decode()
+    except UnicodeDecodeError as e:
+        raise QuadrigError(f"cannot read scenario file {p}: not UTF-8 ({e.reason} at byte "
+                           f"{e.start})") from None
+
+
+def _toml_depth(v: Any) -> int:
+    """Nesting depth of tables and arrays (iterative: no recursion on hostile input)."""
+    deepest, stack = 0, [(v, 0)]
+    while stack:
+        x, d = stack.pop()
+        if isinstance(x, dict):
+            x = list(x.values())
+        elif not isinstance(x, list):
+            continue
+        deepest = max(deepest, d + 1)
+        if d + 1 > MAX_TOML_DEPTH:
+            return d + 1
+        stack.extend((y, d + 1) for y in x)
+    return deepest
+
+
+def _parse_toml(p: Path) -> dict[str, Any]:
+    text = _read_bounded(p)
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise QuadrigError(f"scenario file {p} is not valid TOML: {e}") from None
+    except RecursionError:
+        data = None
+    if data is None or _toml_depth(data) > MAX_TOML_DEPTH:
+        raise QuadrigError(f"scenario file {p} nests tables or arrays deeper than the limit "
+                           f"of {MAX_TOML_DEPTH} (quadrig_mj/limits.py)")
+    return data
 
 
 def parse_scenario(data: Mapping[str, Any], *, source: str = "<scenario>",
@@ -204,7 +266,7 @@ def check_timing(scenario: Scenario) -> None:
     dt = (scenario.timestep_s if scenario.timestep_s is not None
           else load_nominal_params(scenario.model_path).timestep_s)
     scenario.substeps(dt)
-    scenario.control_steps()
+    check_horizon(f"scenario {scenario.name}", scenario.duration_s, scenario.control_steps())
 
 
 def controllers_model(scenario: Scenario) -> LumpedParams:

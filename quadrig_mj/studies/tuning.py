@@ -32,7 +32,6 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import math
-import os
 import tomllib
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
@@ -416,10 +415,13 @@ def write_tuned(results: Mapping[str, TuneResult], path: Path = TUNED_PATH) -> N
             for k, v in e[sub].items():
                 lines.append(f"{k} = {_toml_value(v)}")
         lines.append("")
-    tmp = path.with_name(f".{path.name}.partial")
+    from quadrig_mj.outputs import AtomicOutput
+
+    # A fresh temporary file renamed over the old one: a killed run never leaves a
+    # half-written file, and a symlink planted anywhere is never followed.
     try:
-        tmp.write_text("\n".join(lines))
-        os.replace(tmp, path)  # atomic: a killed run never leaves a half-written file
+        with AtomicOutput(path, force=True) as out:
+            out.file.write("\n".join(lines).encode())
     except OSError as e:
         raise QuadrigError(f"cannot write tuned gains {path}: {e.strerror or e}") from None
 

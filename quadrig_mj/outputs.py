@@ -1,0 +1,269 @@
+"""Every file quadrig writes goes through here: checked early, written safely, renamed.
+
+:func:`check_output` fails early (one line) when an output cannot be written or exists
+without ``--force``. :class:`AtomicOutput` writes one output:
+
+* the data go to a temporary file created exclusively (``tempfile.mkstemp``: ``O_EXCL``,
+  ``O_NOFOLLOW``, a unique random name) in the output's own directory, so a symlink or
+  a file planted at any name is never followed or overwritten, and two writers never
+  share a temporary file;
+* on success it is renamed onto the output atomically: ``os.replace`` with ``--force``,
+  else ``os.link`` (which fails if the output appeared meanwhile), so an existing output
+  is replaced only on success and only with ``--force``; two concurrent writers to one
+  output either both succeed one after the other (``--force``) or the second gets
+  "exists";
+* on failure the temporary file is removed and an existing output is left as it was.
+
+``direct_if_new`` (the recorder) creates a *new* output exclusively at its final name
+instead, so a killed run leaves its flushed part where the user asked for it, for
+``quadrig recover``; an existing output (with ``--force``) still goes through a
+temporary file.
+
+:func:`check_distinct` refuses outputs that are the same file as each other or as an
+input, through symlinks and hard links, before any work. Write errors carry the output's
+path, so the CLI reports them as one line (``quadrig_mj.cli.main``).
+"""
+
+from __future__ import annotations
+
+import os
+import stat
+import tempfile
+from collections.abc import Iterable
+from pathlib import Path
+from typing import IO, Any
+
+from quadrig_mj.errors import QuadrigError
+
+#: Suffix of temporary files (``.NAME.<random>.partial``); they never replace anything.
+PARTIAL_SUFFIX = ".partial"
+
+
+def _umask() -> int:
+    m = os.umask(0o022)
+    os.umask(m)
+    return m
+
+
+_MODE = 0o666 & ~_umask()
+
+
+def reason(e: OSError) -> str:
+    """The human part of an OS error ("No space left on device")."""
+    return e.strerror or str(e) or type(e).__name__
+
+
+def check_output(path: str | os.PathLike[str], force: bool) -> Path:
+    """Fail early (one line) if ``path`` cannot be written or exists without ``force``.
+
+    Refused: a directory or any non-regular file (device, FIFO, socket) at ``path``,
+    an existing file without ``force``, a missing or unwritable directory, a name
+    longer than the file system allows.
+    """
+    p = Path(path)
+    if not str(path):
+        raise QuadrigError("output path is empty")
+    try:
+        lst = os.lstat(p)
+    except FileNotFoundError:
+        lst = None
+    except OSError as e:  # ENAMETOOLONG, ENOTDIR, ELOOP, EACCES
+        raise QuadrigError(f"cannot write {p}: {reason(e)}") from None
+    if lst is not None:
+        try:
+            st = os.stat(p)
+        except OSError:
+            st = lst  # a dangling symlink: it exists, and would be replaced
+        if stat.S_ISDIR(st.st_mode):
+            raise QuadrigError(f"output {p} is a directory")
+        if not stat.S_ISREG(st.st_mode) and not stat.S_ISLNK(st.st_mode):
+            raise QuadrigError(f"output {p} exists and is not a regular file")
+        if not force:
+            raise QuadrigError(f"output {p} exists (use --force to overwrite)")
+    parent = p.parent if str(p.parent) else Path(".")
+    try:
+        pst = os.stat(parent)
+    except FileNotFoundError:
+        raise QuadrigError(f"cannot write {p}: directory {parent} does not exist") from None
+    except OSError as e:
+        raise QuadrigError(f"cannot write {p}: {parent}: {reason(e)}") from None
+    if not stat.S_ISDIR(pst.st_mode):
+        raise QuadrigError(f"cannot write {p}: {parent} is not a directory")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise QuadrigError(f"cannot write {p}: directory {parent} is not writable")
+    try:
+        name_max = os.pathconf(parent, "PC_NAME_MAX")
+    except (OSError, ValueError):
+        name_max = 255
+    if len(os.fsencode(p.name)) > name_max:
+        raise QuadrigError(f"cannot write {p}: file name longer than {name_max} bytes")
+    return p
+
+
+def same_file(a: str | os.PathLike[str], b: str | os.PathLike[str]) -> bool:
+    """``a`` and ``b`` name one file (symlinks, hard links, ``..`` all resolved)."""
+    try:
+        return os.path.samefile(a, b)
+    except OSError:  # one of them does not exist (yet)
+        return os.path.realpath(a) == os.path.realpath(b)
+
+
+def check_distinct(outputs: Iterable[tuple[str, str | os.PathLike[str] | None]],
+                   inputs: Iterable[tuple[str, str | os.PathLike[str] | None]] = ()) -> None:
+    """Refuse (one line) outputs that are one file with each other or with an input.
+
+    Each entry is ``(what, path)``, e.g. ``("--video", "x.mp4")``; ``None`` paths are
+    skipped.
+    """
+    outs = [(w, p) for w, p in outputs if p is not None]
+    ins = [(w, p) for w, p in inputs if p is not None]
+    for i, (wa, a) in enumerate(outs):
+        for wb, b in outs[i + 1:]:
+            if same_file(a, b):
+                raise QuadrigError(f"{wa} {a} and {wb} {b} are the same file")
+        for wb, b in ins:
+            if same_file(a, b):
+                raise QuadrigError(f"{wa} {a} is the input {wb} {b}: write elsewhere")
+
+
+class NamedFile:
+    """A binary file whose write errors name it (``OSError.filename`` = the output)."""
+
+    def __init__(self, f: IO[bytes], name: str) -> None:
+        self._f, self.name = f, name
+
+    def _err(self, e: OSError) -> OSError:
+        return OSError(e.errno, reason(e), self.name)
+
+    def write(self, data: Any) -> int:
+        try:
+            return self._f.write(data)
+        except OSError as e:
+            raise self._err(e) from None
+
+    def flush(self) -> None:
+        try:
+            self._f.flush()
+        except OSError as e:
+            raise self._err(e) from None
+
+    def close(self) -> None:
+        try:
+            self._f.close()
+        except OSError as e:
+            raise self._err(e) from None
+
+    def __getattr__(self, name: str) -> Any:  # seek, tell, fileno, closed, ...
+        return getattr(self._f, name)
+
+
+class AtomicOutput:
+    """One output file written safely (see the module docstring); a context manager.
+
+    ``with AtomicOutput(path, force) as out: out.file.write(...)`` commits when the block
+    ends normally and discards otherwise. Or call :meth:`commit` / :meth:`discard`.
+    """
+
+    def __init__(self, path: str | os.PathLike[str], force: bool, *,
+                 direct_if_new: bool = False) -> None:
+        self.path = check_output(path, force)
+        self.force = force
+        self.tmp: Path | None = None
+        self._done = False
+        fd = -1
+        if direct_if_new:
+            flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_NOFOLLOW", 0) \
+                | getattr(os, "O_CLOEXEC", 0)
+            try:
+                fd = os.open(self.path, flags, 0o666)
+            except FileExistsError:
+                if not force:
+                    raise QuadrigError(f"output {self.path} exists (use --force to "
+                                       "overwrite)") from None
+            except OSError as e:
+                raise QuadrigError(f"cannot write {self.path}: {reason(e)}") from None
+        if fd < 0:
+            parent = self.path.parent if str(self.path.parent) else Path(".")
+            stem = self.path.name[:64]
+            try:
+                fd, name = tempfile.mkstemp(prefix=f".{stem}.", suffix=PARTIAL_SUFFIX,
+                                            dir=parent)
+                os.fchmod(fd, _MODE)
+            except OSError as e:
+                raise QuadrigError(f"cannot write {self.path}: {reason(e)}") from None
+            self.tmp = Path(name)
+        self._ino = os.fstat(fd).st_ino
+        self.file = NamedFile(os.fdopen(fd, "wb"), str(self.path))
+
+    @property
+    def written_path(self) -> Path:
+        """Where the bytes are going right now (the temporary file, or the output)."""
+        return self.tmp if self.tmp is not None else self.path
+
+    def commit(self) -> Path:
+        """Flush, sync and move the file into place; returns the output path."""
+        if self._done:
+            return self.path
+        try:
+            self.file.flush()
+            try:
+                os.fsync(self.file.fileno())
+            except OSError as e:
+                raise OSError(e.errno, reason(e), str(self.path)) from None
+            self.file.close()
+            if self.tmp is not None:
+                self._move_into_place()
+        except BaseException:
+            self.discard()
+            raise
+        self._done = True
+        return self.path
+
+    def _move_into_place(self) -> None:
+        assert self.tmp is not None
+        if self.force:
+            os.replace(self.tmp, self.path)
+            return
+        try:
+            os.link(self.tmp, self.path)  # atomic, and never replaces a file
+        except FileExistsError:
+            raise QuadrigError(f"output {self.path} exists (another writer created it; "
+                               "use --force to overwrite)") from None
+        except OSError:  # a file system without hard links: check, then rename
+            if os.path.lexists(self.path):
+                raise QuadrigError(f"output {self.path} exists (use --force to "
+                                   "overwrite)") from None
+            os.rename(self.tmp, self.path)
+            return
+        os.unlink(self.tmp)
+
+    def discard(self, keep_direct: bool = False) -> None:
+        """Close and remove what this writer created; never raises.
+
+        ``keep_direct``: keep a new output written in place (a partial recording, to be
+        recovered); a temporary file is always removed, so an old output stays intact.
+        """
+        if self._done:
+            return
+        self._done = True
+        try:
+            self.file.close()
+        except Exception:  # noqa: BLE001 - the file is being thrown away
+            pass
+        if self.tmp is None and keep_direct:
+            return
+        victim = self.written_path
+        try:
+            if os.lstat(victim).st_ino == self._ino:  # still ours, not a replacement
+                os.unlink(victim)
+        except OSError:
+            pass
+
+    def __enter__(self) -> "AtomicOutput":
+        return self
+
+    def __exit__(self, exc_type: Any, *exc: Any) -> None:
+        if exc_type is None:
+            self.commit()
+        else:
+            self.discard()
