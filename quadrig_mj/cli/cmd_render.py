@@ -11,7 +11,8 @@ import argparse
 
 from quadrig_mj.outputs import check_distinct, check_output
 from quadrig_mj.recording.reader import load_recording
-from quadrig_mj.recording.render import add_video_arguments, video_options, write_video
+from quadrig_mj.recording.render import (add_video_arguments, check_can_render, video_options,
+                                         write_video)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -26,6 +27,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     opts = video_options(args)
+    check_can_render()
     check_output(args.out, args.force)
     check_distinct([("-o", args.out)], [("recording", args.file)])
     rec = load_recording(args.file)

@@ -88,6 +88,9 @@ class RunRecording:
         self.force = bool(args.force)
         self._tmp: tempfile.TemporaryDirectory[str] | None = None
         if self.video is not None:
+            from quadrig_mj.recording.render import check_can_render
+
+            check_can_render()  # a bad MUJOCO_GL is refused before the run
             check_output(self.video, self.force)
             if self.video.suffix.lower() not in (".mp4", ".m4v", ".mov"):
                 raise QuadrigError(f"--video {self.video} must end in .mp4")

@@ -23,6 +23,7 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import warnings
 from collections.abc import Iterator
 from dataclasses import dataclass
 from fractions import Fraction
@@ -202,14 +203,47 @@ def frame_indices(t: np.ndarray, fps: float, duration_s: float) -> np.ndarray:
     return np.clip(idx, 0, len(t) - 1)
 
 
+def gl_problem() -> str | None:
+    """Why rendering cannot work with the user's ``MUJOCO_GL`` (None: it may)."""
+    import quadrig_mj
+
+    return quadrig_mj.GL_PROBLEM
+
+
+def check_can_render() -> None:
+    """One-line error now if ``MUJOCO_GL`` rules rendering out (before any long work)."""
+    problem = gl_problem()
+    if problem is not None:
+        raise QuadrigError(f"cannot render: {problem}")
+
+
 def _gl_context_class() -> type:
     """EGL's context when ``MUJOCO_GL=egl`` even if MuJoCo was imported before quadrig set
-    it (MuJoCo would then have picked GLFW, which needs a display); else MuJoCo's choice."""
-    if os.environ.get("MUJOCO_GL") == "egl":
-        from mujoco.egl import GLContext
-
+    it (MuJoCo would then have picked GLFW, which needs a display); else MuJoCo's choice.
+    A bad or disabled ``MUJOCO_GL`` is a one-line error naming the backends."""
+    check_can_render()
+    if os.environ.get("MUJOCO_GL", "").lower().strip() == "egl":
+        try:
+            from mujoco.egl import GLContext
+        except Exception as e:  # noqa: BLE001 - no libEGL, no device, ...
+            raise QuadrigError(f"cannot render: MUJOCO_GL='egl' is unavailable here "
+                               f"({_first_line(e)}); {_backends()}") from None
         return GLContext
-    return mujoco.GLContext
+    cls = getattr(mujoco, "GLContext", None)
+    if cls is None:
+        raise QuadrigError(f"cannot render: MuJoCo has no OpenGL context (MUJOCO_GL="
+                           f"{os.environ.get('MUJOCO_GL', '')!r}); {_backends()}")
+    return cls
+
+
+def _backends() -> str:
+    from quadrig_mj import GL_BACKENDS
+
+    return f"MUJOCO_GL backends on this platform: {', '.join(GL_BACKENDS)}"
+
+
+def _first_line(e: BaseException) -> str:
+    return (str(e).strip().splitlines() or [type(e).__name__])[0][:200]
 
 
 class FrameRenderer:
@@ -219,22 +253,35 @@ class FrameRenderer:
         self.model, self.opts = model, opts
         self.data = mujoco.MjData(model)
         self._ctx = None
+        cls = _gl_context_class()
         try:
-            self._gl = _gl_context_class()(opts.width, opts.height)
-            self._gl.make_current()
+            # A context whose constructor fails must not then fail in its own __del__
+            # (MuJoCo's backends free ``_context``), and GLFW's warnings are errors here.
+            gl = cls.__new__(cls)
+            gl._context = None
+            with warnings.catch_warnings():
+                warnings.simplefilter("error")
+                gl.__init__(opts.width, opts.height)
+                gl.make_current()
+            self._gl = gl
         except Exception as e:  # noqa: BLE001 - GL backends raise many kinds of errors
             raise QuadrigError(f"no headless OpenGL context (MUJOCO_GL="
-                               f"{os.environ.get('MUJOCO_GL', '')!r}): {e}") from None
+                               f"{os.environ.get('MUJOCO_GL', '')!r}): {_first_line(e)}; "
+                               f"{_backends()}") from None
         # MuJoCo's font sizes are fixed in pixels (18 px at scale 100, the smallest).
         scale = (mujoco.mjtFontScale.mjFONTSCALE_100 if opts.height < 700 else
                  mujoco.mjtFontScale.mjFONTSCALE_150)
         try:
             self._ctx = mujoco.MjrContext(model, scale.value)
         except Exception as e:  # noqa: BLE001 - mujoco.FatalError without a GL platform
-            self._gl.free()
+            try:
+                self._gl.free()
+            except Exception:  # noqa: BLE001 - already failing
+                pass
             raise QuadrigError(f"cannot create a MuJoCo render context (MUJOCO_GL="
                                f"{os.environ.get('MUJOCO_GL', '')!r}; it must be set before "
-                               f"mujoco is first imported): {e}") from None
+                               f"mujoco is first imported): {_first_line(e)}; "
+                               f"{_backends()}") from None
         mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN.value, self._ctx)
         self._scene = mujoco.MjvScene(model, maxgeom=1000)
         self._opt = mujoco.MjvOption()
