@@ -96,7 +96,8 @@ def check_output(path: str | os.PathLike[str], force: bool) -> Path:
     except (OSError, ValueError):
         name_max = 255
     if len(os.fsencode(p.name)) > name_max:
-        raise QuadrigError(f"cannot write {p}: file name longer than {name_max} bytes")
+        raise QuadrigError(f"cannot write {p}: File name too long (more than {name_max} "
+                           "bytes)")
     return p
 
 
