@@ -195,9 +195,9 @@ def _make_dir(d: Path, option: str) -> None:
 def check_writable_dir(d: Path, option: str) -> None:
     """Create ``d`` and prove a file can be written there, before any long computation."""
     _make_dir(d, option)
-    probe = d / f".quadrig-write-test-{os.getpid()}"
-    try:
-        probe.write_bytes(b"")
-        probe.unlink()
+    try:  # a fresh, exclusive name: a planted symlink is never followed
+        fd, probe = tempfile.mkstemp(prefix=".quadrig-write-test-", dir=d)
+        os.close(fd)
+        os.unlink(probe)
     except OSError as e:
         raise QuadrigError(f"{option}: cannot write in {d}: {e.strerror or e}") from None
