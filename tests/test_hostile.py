@@ -179,7 +179,6 @@ def test_concurrent_writers_to_one_output(truncated, tmp_path):
         assert all("exists" in str(e) for e in errs)
         if force:
             assert not errs
-        load_recording(out) if False else None  # truncated input: status truncated
         rep = reader_mod.inspect_recording(out)
         assert rep.status == "truncated"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["cFalse.mcap", "cTrue.mcap"]
