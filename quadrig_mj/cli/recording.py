@@ -17,7 +17,8 @@ from pathlib import Path
 from typing import Any
 
 from quadrig_mj.errors import QuadrigError
-from quadrig_mj.recording.record import Recorder, check_output
+from quadrig_mj.outputs import check_distinct, check_output
+from quadrig_mj.recording.record import Recorder
 
 #: Where recordings go when no ``--out`` is given (relative to the working directory).
 DEFAULT_DIR = Path("runs")
@@ -87,6 +88,9 @@ class RunRecording:
         self.force = bool(args.force)
         self._tmp: tempfile.TemporaryDirectory[str] | None = None
         if self.video is not None:
+            from quadrig_mj.recording.render import check_can_render
+
+            check_can_render()  # a bad MUJOCO_GL is refused before the run
             check_output(self.video, self.force)
             if self.video.suffix.lower() not in (".mp4", ".m4v", ".mov"):
                 raise QuadrigError(f"--video {self.video} must end in .mp4")
@@ -99,8 +103,10 @@ class RunRecording:
         elif out is not None or args.out is not None:
             self.path = Path(out if out is not None else args.out)
         else:
-            DEFAULT_DIR.mkdir(exist_ok=True)
+            _make_dir(DEFAULT_DIR, "the default recording directory")
             self.path = default_path(scenario, controller)
+        if not args.no_record:  # refused before the run, not after it
+            check_distinct([("--out", self.path), ("--video", self.video)])
         self.keep = not args.no_record
         self.recorder = None if self.path is None else Recorder(
             self.path, force=self.force or self._tmp is not None, metrics=metrics,
@@ -178,9 +184,9 @@ def recording_mapper(args: argparse.Namespace) -> tuple[Callable[..., Any], list
 
 
 def _make_dir(d: Path, option: str) -> None:
-    if d.exists() and not d.is_dir():
-        raise QuadrigError(f"{option} {d} is a file, not a directory")
     try:
+        if d.exists() and not d.is_dir():
+            raise QuadrigError(f"{option} {d} is a file, not a directory")
         d.mkdir(parents=True, exist_ok=True)
     except OSError as e:
         raise QuadrigError(f"{option}: cannot create directory {d}: {e.strerror or e}") from None
@@ -189,9 +195,9 @@ def _make_dir(d: Path, option: str) -> None:
 def check_writable_dir(d: Path, option: str) -> None:
     """Create ``d`` and prove a file can be written there, before any long computation."""
     _make_dir(d, option)
-    probe = d / f".quadrig-write-test-{os.getpid()}"
-    try:
-        probe.write_bytes(b"")
-        probe.unlink()
+    try:  # a fresh, exclusive name: a planted symlink is never followed
+        fd, probe = tempfile.mkstemp(prefix=".quadrig-write-test-", dir=d)
+        os.close(fd)
+        os.unlink(probe)
     except OSError as e:
         raise QuadrigError(f"{option}: cannot write in {d}: {e.strerror or e}") from None
