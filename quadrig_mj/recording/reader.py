@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import io
 import json
 import os
 import stat
@@ -24,6 +25,7 @@ from typing import Any
 
 import mcap.stream_reader
 import numpy as np
+import zstandard
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 from mcap.exceptions import InvalidMagic, McapError
 from mcap.reader import SeekingReader
@@ -167,10 +169,6 @@ def _bounded_chunk_data_stream(chunk: Chunk, validate_crc: bool = False) -> Any:
                            f"{MAX_DECOMPRESSED_BYTES} bytes uncompressed in all "
                            "(the limit, quadrig_mj/limits.py)")
     if chunk.compression == "zstd":
-        import io
-
-        import zstandard
-
         with zstandard.ZstdDecompressor().stream_reader(io.BytesIO(chunk.data)) as r:
             data = r.read(size + 1)
         if len(data) != size:

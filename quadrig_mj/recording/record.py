@@ -52,6 +52,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable, Mapping
+from importlib.metadata import version
 from pathlib import Path
 from typing import Any
 
@@ -60,6 +61,7 @@ import numpy as np
 from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 
+from quadrig_mj import __version__
 from quadrig_mj.errors import QuadrigError
 from quadrig_mj.outputs import AtomicOutput, check_output as _check_output
 from quadrig_mj.recording.mcapio import (
@@ -153,10 +155,6 @@ def to_json(v: Any) -> str:
 
 @functools.lru_cache(maxsize=1)
 def _versions() -> tuple[tuple[str, str], ...]:
-    from importlib.metadata import version
-
-    from quadrig_mj import __version__
-
     out = {"quadrig": __version__, "mujoco": mujoco.__version__, "numpy": np.__version__,
            "python": platform.python_version()}
     for pkg in ("mcap", "protobuf", "foxglove-schemas-protobuf", "av"):

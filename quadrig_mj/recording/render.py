@@ -23,6 +23,7 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import xml.etree.ElementTree as ET
 import warnings
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -33,6 +34,7 @@ import mujoco
 import numpy as np
 
 from quadrig_mj.errors import QuadrigError
+import quadrig_mj
 from quadrig_mj import limits
 from quadrig_mj.outputs import AtomicOutput, check_distinct
 from quadrig_mj.plant.model import ANGLE_JOINTS, DEFAULT_MODEL, PROP_JOINTS
@@ -113,8 +115,6 @@ def check_attached_mjcf(mjcf: str, where: str = "the recording's MJCF") -> None:
     :data:`~quadrig_mj.limits.MAX_MJCF_ELEMENTS` of them, no attribute naming a file or
     directory (``file``, ``meshdir``, ``fileright``, ...).
     """
-    import xml.etree.ElementTree as ET
-
     size = len(mjcf.encode())
     if size > limits.MAX_MJCF_BYTES:
         raise QuadrigError(f"{where} has {size} bytes, more than the limit of "
@@ -206,8 +206,6 @@ def frame_indices(t: np.ndarray, fps: float, duration_s: float) -> np.ndarray:
 
 def gl_problem() -> str | None:
     """Why rendering cannot work with the user's ``MUJOCO_GL`` (None: it may)."""
-    import quadrig_mj
-
     return quadrig_mj.GL_PROBLEM
 
 
@@ -238,9 +236,7 @@ def _gl_context_class() -> type:
 
 
 def _backends() -> str:
-    from quadrig_mj import GL_BACKENDS
-
-    return f"MUJOCO_GL backends on this platform: {', '.join(GL_BACKENDS)}"
+    return f"MUJOCO_GL backends on this platform: {', '.join(quadrig_mj.GL_BACKENDS)}"
 
 
 def _first_line(e: BaseException) -> str:

@@ -27,6 +27,7 @@ from typing import Any, Union
 import numpy as np
 
 from quadrig_mj.errors import QuadrigError
+from quadrig_mj.sim.hardware import HardwareConfig
 
 #: Joints whose encoders can drop out, in the state's order.
 ANGLES = ("phi", "theta", "psi")
@@ -272,8 +273,6 @@ def realism_from_tables(data: dict[str, Any], where: str) -> dict[str, Any]:
     """:class:`~quadrig_mj.sim.loop.Scenario` keyword arguments from a scenario file's
     ``[hardware]``, ``[[faults]]``, ``[recovery]``, ``stops``, ``max_saturation_s`` and
     ``seed``; keys left out keep the ideal defaults. Bad values raise one-line errors."""
-    from quadrig_mj.sim.hardware import HardwareConfig
-
     out: dict[str, Any] = {}
     if "hardware" in data:
         out["hardware"] = from_table(HardwareConfig, data["hardware"], f"{where}: [hardware]")

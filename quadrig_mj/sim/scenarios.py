@@ -48,6 +48,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import quadrig_controllers as qc
 from quadrig_mj.plant.analytic import LumpedParams
 from quadrig_mj.errors import QuadrigError
 from quadrig_mj.limits import MAX_EXTENDS_DEPTH, MAX_SCENARIO_BYTES, MAX_TOML_DEPTH, check_horizon
@@ -345,8 +346,6 @@ def _vector(t: Mapping[str, Any], key: str, where: str, prefix: str, *, required
 
 
 def _check_controller(name: str, config: Mapping[str, Any], where: str) -> None:
-    import quadrig_controllers as qc
-
     if name not in qc.NAMES:
         raise QuadrigError(f"{where}: controller.name = {name!r} is not one of "
                            f"{', '.join(qc.NAMES)}")

@@ -34,6 +34,9 @@ from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from typing import Any
 
+from tqdm import tqdm
+
+import quadrig_controllers
 from quadrig_mj.errors import QuadrigError
 from quadrig_mj.plant.analytic import LumpedParams
 from quadrig_mj.plant.model import Perturbation, Rig, load_rig
@@ -59,8 +62,6 @@ ControllerFactory = Callable[[str, LumpedParams, Mapping[str, Any]], Any]
 
 def default_factory(name: str, model: LumpedParams, config: Mapping[str, Any]) -> Any:
     """The project's controllers (``quadrig_controllers.make``)."""
-    import quadrig_controllers
-
     return quadrig_controllers.make(name, model, dict(config))
 
 
@@ -295,8 +296,6 @@ def _progress(total: int, enabled: bool) -> Callable[[int | None], None]:
     """A callable advancing a tqdm bar on stderr by n runs; ``None`` closes it."""
     if not enabled:
         return lambda n: None
-    from tqdm import tqdm
-
     bar = tqdm(total=total, unit="run", file=sys.stderr, smoothing=0.1)
 
     def advance(n: int | None) -> None:

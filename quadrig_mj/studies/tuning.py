@@ -40,6 +40,7 @@ from typing import Any
 
 import quadrig_controllers as qc
 from quadrig_mj.errors import QuadrigError
+from quadrig_mj.outputs import AtomicOutput
 from quadrig_mj.resources import CONTROLLERS, resource_path
 from quadrig_mj.sim.loop import simulate
 from quadrig_mj.sim.metrics import SETTLE_TOL_RAD, Metrics, compute
@@ -446,8 +447,6 @@ def write_tuned(results: Mapping[str, TuneResult], path: Path = TUNED_PATH) -> N
             for k, v in e[sub].items():
                 lines.append(f"{k} = {_toml_value(v)}")
         lines.append("")
-    from quadrig_mj.outputs import AtomicOutput
-
     # A fresh temporary file renamed over the old one: a killed run never leaves a
     # half-written file, and a symlink planted anywhere is never followed.
     try:
