@@ -1,0 +1,203 @@
+"""The rig as a reinforcement-learning task: the one core both environments wrap.
+
+:class:`RigTask` drives a :class:`~quadrig_mj.sim.loop.Loop` of one run (the loop ``quadrig
+run`` uses; the agent is its controller) and holds everything the dm_env environment
+(:mod:`quadrig_mj.env`) and the gymnasium environment (:mod:`quadrig_mj.gym_env`) share:
+the action mapping, the observation and its bounds, the reward, the termination rule and
+the input checks. The wrappers only translate to their libraries' types.
+
+* **Actions**: four numbers ``a_i`` in [-1, 1], one per rotor, about hover (asymmetric
+  span, so that both limits are reachable and 0 is hover)::
+
+      Omega_i = Omega_hover + a_i * (Omega_max - Omega_hover)   for a_i >= 0
+      Omega_i = Omega_hover + a_i * (Omega_hover - Omega_min)   for a_i <  0
+
+  With the rig's model (``models/rig.xml``): Omega_hover = 225.68 rad/s, Omega_min = 0,
+  Omega_max = 400 rad/s, so +1 adds 174.32 rad/s and -1 removes 225.68 rad/s. Values
+  outside [-1, 1] are clipped; a non-finite action or one of another shape than (4,) is
+  refused with :class:`~quadrig_mj.errors.QuadrigError`. The speeds then pass through the
+  board's command resolution and delay (:class:`quadrig_mj.sim.hardware.Actuators`) and are
+  held (zero-order hold) over the control timestep, which may span many physics steps
+  (the rotor law refreshes thrust and drag before every one).
+* **Observation**: 10 float64 values, what the rig's sensors give
+  (:class:`quadrig_mj.sim.hardware.Sensors`; ideal with ``nominal``, the HEDS-5700/DS1104
+  models with ``realistic``), in this order and these bounds:
+
+  ===========  ============================  ======================================
+  index        quantity                      bounds
+  ===========  ============================  ======================================
+  0, 1, 2      phi, theta, psi [rad]         each joint's range (+/-40 deg, +/-40
+                                             deg, +/-180 deg)
+  3, 4, 5      their rates [rad/s]           +/- :data:`RATE_BOUND_RAD_S` = 50 rad/s
+  6 .. 9       rotor speeds Omega_1..4       [Omega_min, Omega_max] = [0, 400] rad/s
+               [rad/s]
+  ===========  ============================  ======================================
+
+  Readings are clipped into these bounds. The rate bound is physical: the largest torque
+  the rotors can put on a tilt axis, arm * b * Omega_max^2 = 1.15 N m on an inertia of
+  0.0075 kg m^2, accelerating across the whole 80 deg range, reaches 21 rad/s; on yaw the
+  rotors' drag torque (0.24 N m over 2 pi on 0.013 kg m^2) gives 15 rad/s plus 7.4 rad/s
+  from the propellers' own angular momentum; 50 rad/s leaves twice that as margin for the
+  rate estimate's noise, so the clip only acts on a diverged state.
+* **Reward**: ``-|(phi, theta, psi)|`` [rad] of the true state (regulation to level).
+* **Episode**: starts at hover speed at angles drawn uniformly within
+  ``+/-max_initial_angle_rad`` (rates zero), each episode with a fresh sensor-noise seed,
+  both from the generator the wrapper passes to :meth:`RigTask.reset`; it is *truncated*
+  at the time limit and *terminated* when the run ends otherwise (an angle at its joint
+  stop, a diverged simulation).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+from typing import Any
+
+import numpy as np
+
+from quadrig_mj.errors import QuadrigError
+from quadrig_mj.plant.model import ANGLE_JOINTS, Rig
+from quadrig_mj.sim.hardware import HardwareConfig
+from quadrig_mj.sim.loop import Loop
+from quadrig_mj.sim.scenario import OK, Scenario
+from quadrig_mj.sim.scenarios import load_scenario
+
+#: Bound of the observed angular rates [rad/s] (see the module docstring for why).
+RATE_BOUND_RAD_S = 50.0
+#: Names of the observation's parts and their slices of the 10-vector.
+OBS_PARTS = {"angles": slice(0, 3), "rates": slice(3, 6), "rotor_speeds": slice(6, 10)}
+
+
+class RigTask:
+    """Regulate the rig's attitude to zero from the sensors' readings (module docstring).
+
+    Parameters
+    ----------
+    scenario:
+        The plant, sensors, board and faults; its initial state and duration are replaced
+        per episode.
+    rig:
+        The compiled plant of ``scenario``.
+    control_timestep_s:
+        Agent step = the sensors' and board's sampling period [s].
+    time_limit_s:
+        Episode length [s].
+    max_initial_angle_rad:
+        Initial angles are uniform in +/- this [rad] (inside the joint ranges).
+    """
+
+    def __init__(self, scenario: Scenario, rig: Rig, control_timestep_s: float,
+                 time_limit_s: float, max_initial_angle_rad: float = 0.5) -> None:
+        lims = np.array([rig.joint_range(n) for n in ANGLE_JOINTS])
+        if not (isinstance(max_initial_angle_rad, (int, float))
+                and not isinstance(max_initial_angle_rad, bool)
+                and math.isfinite(max_initial_angle_rad) and max_initial_angle_rad >= 0
+                and np.all(lims[:, 0] < -max_initial_angle_rad)
+                and np.all(max_initial_angle_rad < lims[:, 1])):
+            raise QuadrigError(f"max_initial_angle_rad = {max_initial_angle_rad!r} must be >= 0 "
+                               "and inside every joint range")
+        self.rig = rig
+        self.max_initial_angle_rad = float(max_initial_angle_rad)
+        self.scenario = dataclasses.replace(scenario, control_period_s=control_timestep_s,
+                                            duration_s=time_limit_s, stops="end")
+        self.scenario.substeps(rig.model.opt.timestep)  # one-line error if not a multiple
+        self.scenario.control_steps()
+        p = rig.params
+        self.omega_min, self.omega_max = float(p.omega_min), float(p.omega_max)
+        self.omega_hover = float(p.omega_hover)
+        self.obs_low = np.concatenate([lims[:, 0], np.full(3, -RATE_BOUND_RAD_S),
+                                       np.full(4, self.omega_min)])
+        self.obs_high = np.concatenate([lims[:, 1], np.full(3, RATE_BOUND_RAD_S),
+                                        np.full(4, self.omega_max)])
+        self.loop: Loop | None = None
+        self.status: str | None = None
+        self.message = ""
+
+    @property
+    def control_timestep_s(self) -> float:
+        return self.scenario.control_period_s
+
+    # ------------------------------------------------------------------ actions
+    def check_action(self, action: Any) -> np.ndarray:
+        """The action as a (4,) float array, or :class:`QuadrigError` (non-finite, shape)."""
+        try:
+            a = np.asarray(action, dtype=float)
+        except (TypeError, ValueError):
+            a = None
+        if a is None or a.shape != (4,) or not np.all(np.isfinite(a)):
+            raise QuadrigError(f"action {action!r} must be 4 finite numbers in [-1, 1] "
+                               "(one per rotor; 0 = hover)")
+        return a
+
+    def omega(self, action: Any) -> np.ndarray:
+        """Rotor speeds [rad/s] of a normalized action (clipped to [-1, 1] first)."""
+        a = np.clip(self.check_action(action), -1.0, 1.0)
+        h = self.omega_hover
+        return np.where(a >= 0, h + a * (self.omega_max - h), h + a * (h - self.omega_min))
+
+    def action(self, omega: Any) -> np.ndarray:
+        """The normalized action of rotor speeds [rad/s] (the inverse of :meth:`omega`)."""
+        w = np.clip(np.asarray(omega, dtype=float), self.omega_min, self.omega_max)
+        h = self.omega_hover
+        return np.where(w >= h, (w - h) / (self.omega_max - h), (w - h) / (h - self.omega_min))
+
+    # ------------------------------------------------------------------ episode
+    def reset(self, rng: np.random.Generator) -> np.ndarray:
+        """A new episode from ``rng`` (initial angles, noise seed); the first observation."""
+        a = self.max_initial_angle_rad
+        angles = tuple(float(v) for v in rng.uniform(-a, a, 3))
+        sc = dataclasses.replace(self.scenario, initial_angles_rad=angles,
+                                 initial_rates_rad_s=(0.0, 0.0, 0.0),
+                                 seed=int(rng.integers(2**63)))
+        self.loop = Loop([sc], [self.rig], keep="metrics")
+        self.status, self.message = None, ""
+        return self.observe()
+
+    def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool]:
+        """Apply ``action`` for one control timestep: ``(observation, reward, terminated,
+        truncated)``. Refuses a bad action (:meth:`check_action`) and a step after the end
+        or before the first :meth:`reset`."""
+        w = self.omega(action)
+        loop = self.loop
+        if loop is None or loop.done:
+            raise QuadrigError("the episode has ended (or never started): call reset()")
+        loop.act(w[None, :], np.zeros(1, dtype=bool))
+        obs = self.observe()
+        reward = -float(np.linalg.norm(loop.qpos[0, self.rig.angle_qpos]))
+        if not loop.done:
+            return obs, reward, False, False
+        self.status, self.message = loop.status[0], loop.message[0]
+        ok = self.status == OK
+        return obs, reward, not ok, ok
+
+    def observe(self) -> np.ndarray:
+        """What the sensors give now, clipped into :attr:`obs_low`, :attr:`obs_high`."""
+        assert self.loop is not None
+        _, xs, om = self.loop.observe(fresh=True)
+        obs = np.concatenate([xs[0], om[0]]).astype(float)
+        return np.clip(obs, self.obs_low, self.obs_high)
+
+
+def make_task(scenario: str | os.PathLike[str] = "nominal", *,
+              hardware: HardwareConfig | None = None, control_timestep_s: float = 0.01,
+              time_limit_s: float = 5.0, max_initial_angle_rad: float = 0.5) -> RigTask:
+    """The task on a scenario (built-in name such as ``nominal`` or ``realistic``, or a
+    TOML path) whose plant (model, perturbation, motor lag, physics step), ``[hardware]``
+    and faults it uses (its initial state and duration are not). ``hardware`` overrides
+    the scenario's sensors and board. ``control_timestep_s``: agent step [s], a whole
+    multiple of the physics step; ``time_limit_s``: episode length [s]."""
+    for name, v in (("control_timestep_s", control_timestep_s), ("time_limit_s", time_limit_s)):
+        if isinstance(v, bool) or not (isinstance(v, (int, float)) and math.isfinite(v)
+                                       and v > 0):
+            raise QuadrigError(f"{name} = {v!r} must be a finite number > 0")
+    sc = load_scenario(scenario).scenario
+    if hardware is not None:
+        sc = dataclasses.replace(sc, hardware=hardware)
+    rig = sc.build_rig()
+    dt = rig.model.opt.timestep
+    n = control_timestep_s / dt
+    if round(n) < 1 or abs(n - round(n)) > 1e-9 * max(1.0, n):
+        raise QuadrigError(f"control_timestep_s = {control_timestep_s} is not a whole multiple "
+                           f"of the physics timestep {dt}")
+    return RigTask(sc, rig, control_timestep_s, time_limit_s, max_initial_angle_rad)
