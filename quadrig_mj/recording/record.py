@@ -397,56 +397,28 @@ def info_layout(controller_name: str, info: Mapping[str, np.ndarray], n_rows: in
     return PackedLayout(f"quadrig.controllers.{cname}Info{suffix}", fields), keymap
 
 
-class Recorder:
-    """Observer that writes one run to an MCAP file; also a context manager.
+class Instrument:
+    """The instrumentation of a run, written once for every sink: the channels, schemas,
+    metadata and the bulk encoding of each block of steps (see the module docstring).
 
-    Use as ``with Recorder(path) as rec: simulate(scenario, ctrl, observers=[rec])``:
-    leaving the block by an exception (Ctrl-C included) finishes the file with status
-    ``interrupted`` and every step simulated so far.
-
-    Parameters
-    ----------
-    path:
-        Output file; opened at once, so a bad path fails before the run.
-    force:
-        Replace an existing file (otherwise :class:`QuadrigError`).
-    flush_interval_s:
-        Simulated time between flushes to disk (chunk boundaries).
-    tf_rate_hz:
-        Rate of ``/tf`` messages; the control rate at most.
-    metrics:
-        ``Result -> {name: float}``, evaluated at the end and stored.
-    seed:
-        Seed of any randomness in the run (stored; ``None`` = the run is deterministic).
-    metadata:
-        Extra ``str -> JSON-able`` entries for the ``quadrig.run`` metadata.
+    A sink is a writer with the interface of
+    :class:`~quadrig_mj.recording.mcapio.BulkMcapWriter` (``register_schema``,
+    ``register_channel``, ``add_message(s)``, ``add_metadata``, ``add_attachment``,
+    ``flush``): :class:`Recorder` writes an MCAP file, :class:`quadrig_mj.recording.live.LiveStream`
+    streams the same messages to Foxglove over its WebSocket protocol. Subclasses set
+    ``flush_interval_s`` (simulated time per encoded block), ``tf_rate_hz``, ``seed``,
+    ``extra`` (metadata), ``_emitted = 0``, ``_k = -1`` and provide :meth:`_writer`.
     """
 
-    def __init__(self, path: str | os.PathLike[str], *, force: bool = False,
-                 flush_interval_s: float = 1.0, tf_rate_hz: float = 100.0,
-                 metrics: Callable[[Any], Mapping[str, float]] | None = None,
-                 seed: int | None = None, metadata: Mapping[str, Any] | None = None) -> None:
-        for name, v in (("flush_interval_s", flush_interval_s), ("tf_rate_hz", tf_rate_hz)):
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise QuadrigError(f"recorder: {name} = {v!r} must be a finite number > 0")
-        self.path = Path(path)
-        self.flush_interval_s = float(flush_interval_s)
-        self.tf_rate_hz = float(tf_rate_hz)
-        self.metrics = metrics
-        self.seed = seed
-        self.extra = dict(metadata or {})
-        self._w: BulkMcapWriter | None = None
-        self._run: Any = None
-        self._done = True  # until the output is open: cleanup then has nothing to do
-        # A new file is created in place (a killed run leaves its flushed part there, for
-        # ``quadrig recover``); an existing one (--force) is replaced only at the end.
-        self._out = AtomicOutput(self.path, force, direct_if_new=True)
-        self._file = self._out.file
-        self._done = False
-        self._k = -1
-        self._emitted = 0
-        self._wall0 = time.perf_counter()
-        self.status: str | None = None
+    flush_interval_s: float
+    tf_rate_hz: float
+    seed: int | None
+    extra: dict[str, Any]
+    _w: Any = None
+    _run: Any = None
+
+    def _writer(self) -> Any:
+        raise NotImplementedError
 
     # --------------------------------------------------------------- observer API
     def start(self, run: Any) -> None:
@@ -460,7 +432,7 @@ class Recorder:
         self._qpos = np.full((run.n_steps + 1, m.nq), np.nan)
         self._b = m.actuator_gear[rig.aero, 2].copy()  # thrust = gear_z * ctrl (= Omega^2)
         self._tree = TransformTree(rig)
-        w = self._w = BulkMcapWriter(self._file, library=f"quadrig/{versions()['quadrig']}")
+        w = self._w = self._writer()
         ctrl = run.controller
         lumped = getattr(ctrl, "model", None)
         meta = {
@@ -521,50 +493,7 @@ class Recorder:
             self._emit(run, k + 1)
             self._w.flush()  # type: ignore[union-attr]
 
-    def finish(self, run: Any, result: Any) -> None:
-        n = result.n
-        self._k = n - 1
-        self._qpos[n] = run.qpos
-        self._emit(run, n, final=True)
-        metrics: Mapping[str, float] = {}
-        if self.metrics is not None:
-            metrics = self.metrics(result)
-        self._close(result.status, result.message, n, metrics)
-
-    # --------------------------------------------------------------- context manager
-    def __enter__(self) -> "Recorder":
-        return self
-
-    def __exit__(self, exc_type: Any, exc: Any, tb: Any) -> None:
-        """Finish the file with status ``interrupted``; never raises on a half-started
-        recorder (a failure in :meth:`start` leaves no file behind)."""
-        if self._done:
-            return
-        if self._w is None or self._run is None:  # the run never (fully) started
-            self._done = True
-            self._out.discard()
-            return
-        if isinstance(exc, OSError) and exc.filename == str(self.path):
-            # Writing this file failed (disk full, size limit): keep what was flushed
-            # (recoverable) rather than write more into the failing file.
-            self._done = True
-            self._out.discard(keep_direct=True)
-            return
-        status = INTERRUPTED
-        msg = "interrupted (SIGINT)" if exc_type is KeyboardInterrupt else (
-            f"stopped by {exc_type.__name__}: {exc}" if exc_type else "stopped before the end")
-        with _no_sigint():
-            n = self._k + 1
-            try:
-                self._emit(self._run, n)
-                self._close(status, msg, n, {})
-            except BaseException:
-                self._done = True
-                self._out.discard(keep_direct=True)
-                if exc_type is None:
-                    raise
-
-    # --------------------------------------------------------------- internals
+    # --------------------------------------------------------------- encoding
     def _emit(self, run: Any, upto: int, final: bool = False) -> None:
         """Encode steps [emitted, upto) (and the final state row ``upto`` if ``final``)."""
         a, b = self._emitted, upto
@@ -628,6 +557,108 @@ class Recorder:
                 rows[fname] = v.reshape(b - a, -1) if shape else v
             w.add_messages(cid, t_ns, rows, layout.size)
 
+
+
+class Recorder(Instrument):
+    """Observer that writes one run to an MCAP file; also a context manager.
+
+    Use as ``with Recorder(path) as rec: simulate(scenario, ctrl, observers=[rec])``:
+    leaving the block by an exception (Ctrl-C included) finishes the file with status
+    ``interrupted`` and every step simulated so far.
+
+    Parameters
+    ----------
+    path:
+        Output file; opened at once, so a bad path fails before the run.
+    force:
+        Replace an existing file (otherwise :class:`QuadrigError`).
+    flush_interval_s:
+        Simulated time between flushes to disk (chunk boundaries).
+    tf_rate_hz:
+        Rate of ``/tf`` messages; the control rate at most.
+    metrics:
+        ``Result -> {name: float}``, evaluated at the end and stored.
+    seed:
+        Seed of any randomness in the run (stored; ``None`` = the run is deterministic).
+    metadata:
+        Extra ``str -> JSON-able`` entries for the ``quadrig.run`` metadata.
+    """
+
+    def __init__(self, path: str | os.PathLike[str], *, force: bool = False,
+                 flush_interval_s: float = 1.0, tf_rate_hz: float = 100.0,
+                 metrics: Callable[[Any], Mapping[str, float]] | None = None,
+                 seed: int | None = None, metadata: Mapping[str, Any] | None = None) -> None:
+        for name, v in (("flush_interval_s", flush_interval_s), ("tf_rate_hz", tf_rate_hz)):
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise QuadrigError(f"recorder: {name} = {v!r} must be a finite number > 0")
+        self.path = Path(path)
+        self.flush_interval_s = float(flush_interval_s)
+        self.tf_rate_hz = float(tf_rate_hz)
+        self.metrics = metrics
+        self.seed = seed
+        self.extra = dict(metadata or {})
+        self._w: BulkMcapWriter | None = None
+        self._run: Any = None
+        self._done = True  # until the output is open: cleanup then has nothing to do
+        # A new file is created in place (a killed run leaves its flushed part there, for
+        # ``quadrig recover``); an existing one (--force) is replaced only at the end.
+        self._out = AtomicOutput(self.path, force, direct_if_new=True)
+        self._file = self._out.file
+        self._done = False
+        self._k = -1
+        self._emitted = 0
+        self._wall0 = time.perf_counter()
+        self.status: str | None = None
+
+    # --------------------------------------------------------------- observer API
+    def _writer(self) -> BulkMcapWriter:
+        return BulkMcapWriter(self._file, library=f"quadrig/{versions()['quadrig']}")
+
+    # --------------------------------------------------------------- observer API
+    def finish(self, run: Any, result: Any) -> None:
+        n = result.n
+        self._k = n - 1
+        self._qpos[n] = run.qpos
+        self._emit(run, n, final=True)
+        metrics: Mapping[str, float] = {}
+        if self.metrics is not None:
+            metrics = self.metrics(result)
+        self._close(result.status, result.message, n, metrics)
+
+    # --------------------------------------------------------------- context manager
+    def __enter__(self) -> "Recorder":
+        return self
+
+    def __exit__(self, exc_type: Any, exc: Any, tb: Any) -> None:
+        """Finish the file with status ``interrupted``; never raises on a half-started
+        recorder (a failure in :meth:`start` leaves no file behind)."""
+        if self._done:
+            return
+        if self._w is None or self._run is None:  # the run never (fully) started
+            self._done = True
+            self._out.discard()
+            return
+        if isinstance(exc, OSError) and exc.filename == str(self.path):
+            # Writing this file failed (disk full, size limit): keep what was flushed
+            # (recoverable) rather than write more into the failing file.
+            self._done = True
+            self._out.discard(keep_direct=True)
+            return
+        status = INTERRUPTED
+        msg = "interrupted (SIGINT)" if exc_type is KeyboardInterrupt else (
+            f"stopped by {exc_type.__name__}: {exc}" if exc_type else "stopped before the end")
+        with _no_sigint():
+            n = self._k + 1
+            try:
+                self._emit(self._run, n)
+                self._close(status, msg, n, {})
+            except BaseException:
+                self._done = True
+                self._out.discard(keep_direct=True)
+                if exc_type is None:
+                    raise
+
+    # --------------------------------------------------------------- internals
     def _close(self, status: str, message: str, n: int, metrics: Mapping[str, float]) -> None:
         w = self._w
         assert w is not None
