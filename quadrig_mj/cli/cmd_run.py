@@ -34,6 +34,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="print exactly one JSON object on stdout")
     from quadrig_mj.cli.recording import add_arguments
     add_arguments(p)
+    from quadrig_mj.cli import live
+    live.add_arguments(p)
     p.set_defaults(func=run)
 
 
@@ -56,10 +58,12 @@ def run(args: argparse.Namespace) -> int:
         raise QuadrigError(f"run: scenario {spec.name} is written for controller "
                            f"{spec.controller!r}, not --controller {name!r}")
     config = api.controller_config(name, spec, gains=args.gains)
+    from quadrig_mj.cli.live import live_observers
     from quadrig_mj.cli.recording import RunRecording, metrics_for
     with RunRecording(args, spec.name, name, metrics_for(spec),
-                      metadata={"gains": args.gains}) as rr:
-        out = api.run(spec, name, gains=args.gains, observers=rr.observers)
+                      metadata={"gains": args.gains}) as rr, \
+            live_observers(args, metrics_for(spec)) as live:
+        out = api.run(spec, name, gains=args.gains, observers=rr.observers + live)
     notes = rr.finish()
     m = out.metrics
     sc = spec.scenario

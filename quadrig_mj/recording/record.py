@@ -534,14 +534,15 @@ class Instrument:
             self._emit_info(run, a, b, t_ns)
         self._emitted = b
 
-    def _emit_info(self, run: Any, a: int, b: int, t_ns: np.ndarray) -> None:
+    def _register_info(self, run: Any, n_rows: int = 1) -> None:
+        """A channel for the ``Command.info`` keys not seen yet (one per new set)."""
         w = self._w
         assert w is not None
         new = [k for k in run.info if k not in self._info_keys]
         if new:
             suffix = "" if not self._info else f"_{len(self._info) + 1}"
             layout, keymap = info_layout(getattr(run.controller, "name", "controller"),
-                                         {k: run.info[k] for k in new}, b - a, suffix)
+                                         {k: run.info[k] for k in new}, n_rows, suffix)
             sid = w.register_schema(layout.full_name, "protobuf", layout.descriptor_set())
             topic = TOPIC_INFO if not self._info else f"{TOPIC_INFO}{suffix}"
             meta = {"keys": json.dumps({k: {"field": f, "shape": list(s)}
@@ -549,6 +550,11 @@ class Instrument:
             cid = w.register_channel(topic, "protobuf", sid, meta)
             self._info.append((cid, layout, keymap))
             self._info_keys.update(new)
+
+    def _emit_info(self, run: Any, a: int, b: int, t_ns: np.ndarray) -> None:
+        w = self._w
+        assert w is not None
+        self._register_info(run, b - a)
         for cid, layout, keymap in self._info:
             rows = layout.empty(b - a)
             rows["t_s"] = run.t[a:b]
