@@ -24,6 +24,7 @@ COMMAND_MODULES = (
     "quadrig_mj.cli.cmd_recover",
     "quadrig_mj.cli.cmd_render",
     "quadrig_mj.cli.cmd_sweep",
+    "quadrig_mj.cli.cmd_view",
 )
 
 
