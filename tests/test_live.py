@@ -48,6 +48,15 @@ def _receive(url: str, deadline: float) -> tuple[str, dict[str, list[tuple[int, 
                         channels[c["topic"]] = c
                         subs.append({"id": sid, "channelId": c["id"]})
                     ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+                elif msg["op"] == "status" and "Unknown channel ID" in msg["message"]:
+                    # a channel advertised while being registered (an SDK race the server
+                    # avoids for all but /controller/info): subscribe to it once more
+                    cid = int(msg["message"].rsplit(":", 1)[1])
+                    sid = len(by_sub) + 1
+                    by_sub[sid] = next(t for t, c in channels.items() if c["id"] == cid)
+                    time.sleep(0.05)
+                    ws.send(json.dumps({"op": "subscribe",
+                                        "subscriptions": [{"id": sid, "channelId": cid}]}))
             elif m[0] == 0x01:  # message data: op, subscription id u32, log time u64
                 sid, t_ns = struct.unpack_from("<IQ", m, 1)
                 got.setdefault(by_sub[sid], []).append((t_ns, bytes(m[13:])))
@@ -91,6 +100,18 @@ def test_live_run_reaches_a_websocket_client(tmp_path):
     result = json.loads(got[TOPIC_RESULT][0][1])
     assert result["status"] == "ok" and result["n_steps"] == 500
     assert json.loads(out)["status"] == "ok"
+
+
+def test_taken_port_refused_before_the_run():
+    import socket
+
+    from quadrig_mj.errors import QuadrigError
+    from quadrig_mj.recording.live import LiveStream
+
+    with socket.create_server(("127.0.0.1", 0)) as s:
+        port = s.getsockname()[1]
+        with pytest.raises(QuadrigError, match=f"live: cannot serve on 127.0.0.1:{port}"):
+            LiveStream(port=port)
 
 
 def test_live_options_need_live(capsys):

@@ -50,12 +50,15 @@ def live_observers(args: argparse.Namespace,
     from quadrig_mj.recording.live import DEFAULT_HOST, DEFAULT_PORT, LiveStream
 
     host = args.host if args.host is not None else DEFAULT_HOST
-    live = LiveStream(host, DEFAULT_PORT if args.port is None else args.port,
-                      speed=1.0 if args.speed is None else args.speed,
-                      wait_for_client=args.wait, metrics=metrics)
-    with live:
-        note = " (reachable from other machines)" if host not in ("127.0.0.1", "localhost",
-                                                                   "::1") else ""
-        print(f"live: {live.url}{note} at {live.speed:g}x real time"
+    speed = 1.0 if args.speed is None else args.speed
+    note = " (reachable from other machines)" if host not in ("127.0.0.1", "localhost",
+                                                               "::1") else ""
+
+    def serving(url: str) -> None:
+        print(f"live: {url}{note} at {speed:g}x real time"
               + (", waiting for a client" if args.wait else ""), file=sys.stderr, flush=True)
+
+    live = LiveStream(host, DEFAULT_PORT if args.port is None else args.port, speed=speed,
+                      wait_for_client=args.wait, metrics=metrics, on_serving=serving)
+    with live:
         yield [live]

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import json
 import math
+import socket
 import threading
 import time
 from collections.abc import Callable, Mapping
@@ -127,7 +128,7 @@ class LiveStream(Instrument):
     ----------
     host, port:
         Address to serve on (default ``127.0.0.1:8765``; port 0: any free port, see
-    :attr:`port`). The server starts at once, so a taken port fails before the run.
+    :attr:`port` once serving).
     speed:
         Simulated seconds per wall-clock second (> 0; default 1 = real time).
     wait_for_client:
@@ -138,6 +139,14 @@ class LiveStream(Instrument):
         Wall-clock time the server stays up after the run's result is sent.
     tf_rate_hz, metrics, seed, metadata:
         As for :class:`~quadrig_mj.recording.record.Recorder`.
+    on_serving:
+        Called with the server's URL once it serves (in :meth:`start`).
+
+    The server starts in :meth:`start`, once every channel but the controller's info
+    (whose keys appear with the first command) exists: a client that connects earlier
+    could otherwise subscribe to a channel the SDK has advertised but not yet registered
+    (``Unknown channel ID``, seen with foxglove-sdk 0.30). The address is checked at
+    construction.
     """
 
     def __init__(self, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT, *,
@@ -146,7 +155,8 @@ class LiveStream(Instrument):
                  tf_rate_hz: float = 100.0,
                  metrics: Callable[[Any], Mapping[str, float]] | None = None,
                  seed: int | None = None, metadata: Mapping[str, Any] | None = None,
-                 name: str = "quadrig") -> None:
+                 name: str = "quadrig",
+                 on_serving: Callable[[str], None] | None = None) -> None:
         for what, v in (("speed", speed), ("tf_rate_hz", tf_rate_hz), ("linger_s", linger_s + 1)):
             if isinstance(v, bool) or not (isinstance(v, (int, float)) and math.isfinite(v)
                                            and v > 0):
@@ -166,14 +176,16 @@ class LiveStream(Instrument):
         self._context = foxglove.Context()
         self._listener = _Listener()
         self.sink = _Sink(self._context)
-        try:
-            self.server = foxglove.start_server(name=name, host=host, port=port,
-                                                context=self._context,
-                                                server_listener=self._listener)
-        except Exception as e:  # noqa: BLE001 - the SDK raises its own error types
-            raise QuadrigError(f"live: cannot serve on {host}:{port}: {e}") from None
-        self.host = host
-        self.port = int(self.server.port)
+        self.host, self.port, self._name = host, int(port), name
+        self.on_serving = on_serving
+        self.server: Any = None
+        if port:  # a taken port or a bad host fails now, before the run
+            try:
+                with socket.create_server((host, port)):
+                    pass
+            except OSError as e:
+                raise QuadrigError(f"live: cannot serve on {host}:{port}: "
+                                   f"{e.strerror or e}") from None
         self.status: str | None = None
         self._wall0 = time.perf_counter()
 
@@ -187,6 +199,15 @@ class LiveStream(Instrument):
     # --------------------------------------------------------------- observer API
     def start(self, run: Any) -> None:
         super().start(run)
+        try:
+            self.server = foxglove.start_server(name=self._name, host=self.host,
+                                                port=self.port, context=self._context,
+                                                server_listener=self._listener)
+        except Exception as e:  # noqa: BLE001 - the SDK raises its own error types
+            raise QuadrigError(f"live: cannot serve on {self.host}:{self.port}: {e}") from None
+        self.port = int(self.server.port)
+        if self.on_serving is not None:
+            self.on_serving(self.url)
         if self.wait_for_client:
             if not self._listener.subscribed.wait(self.wait_timeout_s):
                 raise QuadrigError(f"live: no client subscribed at {self.url} within "
