@@ -226,7 +226,7 @@ class GainScheduledController(LQRController):
     name = "gain-scheduled"
     defaults: ClassVar[Mapping[str, Any]] = {
         **LQRController.defaults,
-        "riccati_tol": 1.0e-8, "newton_max_iter": 3.0, "force_full_solve": False,
+        "riccati_tol": 1.0e-8, "newton_max_iter": 10.0, "force_full_solve": False,
     }
     integer_keys: ClassVar[tuple[str, ...]] = ("newton_max_iter",)
     tunable: ClassVar[dict[str, tuple[float, float, str]]] = dict(LQRController.tunable)

@@ -1,23 +1,30 @@
 #!/usr/bin/env python3
-"""Benchmark of the sweep engine: every figure is a ratio to a baseline measured in this run.
+"""Benchmark of the one closed loop: every figure is a ratio to a baseline measured in this run.
 
-Ratios (goal in brackets):
+Keys (goal in brackets):
 
-closed_loop_vs_bare [<= 1.5]
-    One closed-loop LQR run (the package's ``lqr`` on the ``nominal`` scenario, one control
-    step per 1 ms physics step), cost per physics step, over bare ``mj_step`` of the rig.
-sweep_vs_engine_limit [>= 0.6]
-    Throughput of a Monte-Carlo LQR sweep on all cores, physics steps/s, over the engine's
-    limit here: open-loop ``mujoco.rollout`` of the rig on all threads.
+sweep_vs_engine_limit_<controller> [>= 0.8; >= 0.5 for gain_scheduled]
+    Closed-loop Monte-Carlo sweep throughput (physics steps/s; ``quadrig sweep``'s engine,
+    worker processes on all cores, the controller's tuned gains) over bare batched
+    stepping of the same plants on the same cores (``mujoco.batch`` with one model per
+    plant, controls fixed at hover, ``nthread`` = cores, all steps in one call).
+single_run_vs_bare [<= 3]
+    One LQR run through ``simulate()`` (the ``nominal`` scenario, 10 s), cost per physics
+    step, over bare ``mj_step`` of the rig.
+mc1000_projected_s [<= 120]
+    Wall time of a 1,000-plant x 4-controller x 10 s sweep at 1 kHz on this machine,
+    projected from the four measured sweep throughputs.
 parallel_efficiency [>= 0.8]
-    Sweep throughput on all cores over (cores x throughput on one worker).
+    LQR sweep throughput on all cores over (cores x the throughput of one worker).
 speedup_vs_solve_ivp [>= 10]
     Cost per simulated second of the same LQR (sampled every 1 ms, zero-order hold)
-    integrated by ``scipy.integrate.solve_ivp`` on the analytic model, at the loosest
-    tolerance whose error is no larger than MuJoCo's own, over the closed loop of one run.
+    integrated by ``scipy.integrate.solve_ivp`` on the seed's model, at the loosest
+    tolerance whose error is no larger than MuJoCo's own, over one closed-loop run.
 
-Every timing is the best of ``--repeat`` repetitions (the machine is shared; the minimum is
-the least disturbed). ``--json`` prints one JSON object with the ratios and the raw numbers.
+Each timing is the best of ``--repeat`` repetitions (the machine may be shared: the
+minimum is the least disturbed). ``--json`` prints one JSON object. Sizes: ``--runs``
+plants of ``--duration`` seconds per sweep (default 256 x 2 s: about 2 minutes on 2 cores);
+``--quick`` for a smoke test.
 """
 
 from __future__ import annotations
@@ -32,45 +39,30 @@ import sys
 import time
 from typing import Any
 
-import mujoco
-import numpy as np
-from mujoco import rollout as mj_rollout
-from scipy.integrate import solve_ivp
+# One BLAS thread: the loop's linear algebra is small (6x6 to 21x21), and idle BLAS
+# threads beside the worker processes slow it (the sweep workers do the same).
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
 
-import quadrig_controllers as qc
-from quadrig_controllers.lqr import LQRController
-from quadrig_mj.studies import sweep
-from quadrig_mj.plant.analytic import ExactModel, seed_rhs
-from quadrig_mj.plant.model import load_rig
-from quadrig_mj.sim.loop import Scenario, simulate
+import mujoco  # noqa: E402
+import mujoco.batch  # noqa: E402
+import numpy as np  # noqa: E402
+from scipy.integrate import solve_ivp  # noqa: E402
 
-GOALS = {"closed_loop_vs_bare": ("<=", 1.5), "sweep_vs_engine_limit": (">=", 0.6),
+import quadrig_controllers as qc  # noqa: E402
+from quadrig_mj.plant.analytic import seed_rhs  # noqa: E402
+from quadrig_mj.plant.model import load_rig  # noqa: E402
+from quadrig_mj.sim.loop import simulate  # noqa: E402
+from quadrig_mj.sim.scenarios import controllers_model, load_scenario  # noqa: E402
+from quadrig_mj.studies import engine, sweep  # noqa: E402
+from quadrig_mj.studies.tuning import controller_config  # noqa: E402
+
+CONTROLLERS = ("lqr", "gain-scheduled", "feedback-linearization", "sliding-mode")
+GOALS = {**{f"sweep_vs_engine_limit_{c.replace('-', '_')}": (">=", 0.5 if c == "gain-scheduled"
+                                                                else 0.8)
+            for c in CONTROLLERS},
+         "single_run_vs_bare": ("<=", 3.0), "mc1000_projected_s": ("<=", 120.0),
          "parallel_efficiency": (">=", 0.8), "speedup_vs_solve_ivp": (">=", 10.0)}
-
-
-class VectorizedLQR(LQRController):
-    """The package's LQR with the engine's batch interface: the same law, one matrix product.
-
-    Defined here, not in the package, to show what a vectorized controller buys; the
-    benchmark checks that its sweep gives the same ITSE as the unmodified controller.
-    """
-
-    def reset_batch(self, n: int) -> None:
-        self.n = n
-
-    def update_batch(self, t: float, x: np.ndarray, omega: np.ndarray
-                     ) -> tuple[np.ndarray, np.ndarray]:
-        wish = self.omega_ss - x @ self.gain.T
-        m = self.model
-        out = np.clip(wish, m.omega_min, m.omega_max)
-        return out, np.any(out != wish, axis=1)
-
-
-def vectorized_factory(name: str, model: Any, config: Any) -> Any:
-    """Factory for worker processes: the vectorized LQR, else the package's controllers."""
-    if name == "lqr":
-        return VectorizedLQR(model, dict(config))
-    return qc.make(name, model, dict(config))
 
 
 def best(fn, repeat: int) -> float:
@@ -93,13 +85,15 @@ def machine() -> dict[str, Any]:
                     break
     except OSError:
         pass
-    return {"cpus": sweep.default_workers(), "cpu_model": cpu, "python": platform.python_version(),
-            "mujoco": mujoco.__version__, "numpy": np.__version__}
+    return {"cpus": engine.default_workers(), "cpu_model": cpu,
+            "python": platform.python_version(), "mujoco": mujoco.__version__,
+            "numpy": np.__version__}
 
 
 # ------------------------------------------------------------------------ measurements
 
 def bare_step_us(rig, steps: int, repeat: int) -> float:
+    """Bare ``mj_step`` of the rig on one ``MjData`` [us per step]."""
     d = rig.make_data("hover")
     m, step = rig.model, mujoco.mj_step
 
@@ -110,42 +104,42 @@ def bare_step_us(rig, steps: int, repeat: int) -> float:
     return best(run, repeat) / steps * 1e6
 
 
-def closed_loop_us(sc: Scenario, repeat: int) -> dict[str, float]:
-    """Per physics step: the engine's single-run path and simulate(), with the real LQR."""
-    model = sweep.controllers_model(sc)
-    n = sc.control_steps() * sc.substeps(load_rig(sc.model_path).model.opt.timestep)
-    job = sweep.Job(0, "lqr", sc)
-    sweep.run_batch([job])  # compile and cache the plant outside the timing
-    engine = best(lambda: sweep.run_batch([job]), repeat) / n * 1e6
+def single_run_us(spec, repeat: int) -> float:
+    """One LQR run (tuned gains) through ``simulate()`` [us per physics step]."""
+    sc = spec.scenario
     rig = sc.build_rig()
-    sim = best(lambda: simulate(sc, qc.make("lqr", model, {}), rig=rig), repeat) / n * 1e6
-    ctrl = qc.make("lqr", model, {})
-    x, om = np.array([[0.5, 0.3, -0.2, 0.0, 0.0, 0.0]]), np.full((1, 4), model.omega_hover)
-    k = 5000
-
-    def updates() -> None:
-        for i in range(k):
-            ctrl.update(i * 1e-3, x, om)
-
-    upd = best(updates, repeat) / k * 1e6
-    return {"engine_single_run_us_per_step": engine, "simulate_us_per_step": sim,
-            "lqr_update_us": upd}
+    n = sc.control_steps() * sc.substeps(rig.model.opt.timestep)
+    cfg = controller_config("lqr", spec)
+    model = controllers_model(sc)
+    return best(lambda: simulate(sc, qc.make("lqr", model, cfg), rig=rig), repeat) / n * 1e6
 
 
-def engine_limit_steps_s(rig, threads: int, batch: int, steps: int, repeat: int) -> float:
-    """Open-loop rollout of the rig at hover commands on ``threads`` threads [steps/s]."""
-    m = rig.model
-    d0 = rig.make_data("hover")
-    s0 = np.empty(mujoco.mj_stateSize(m, sweep.STATE_SPEC))
-    mujoco.mj_getState(m, d0, s0, sweep.STATE_SPEC)
-    init = np.tile(s0, (batch, 1))
-    ctrl = np.tile(d0.ctrl, (batch, steps, 1))
-    state = np.empty((batch, steps, len(s0)))
-    with mj_rollout.Rollout(nthread=threads) as r:
-        datas = [mujoco.MjData(m) for _ in range(max(1, threads))]
-        r.rollout(m, datas, init, ctrl, state=state)
-        t = best(lambda: r.rollout(m, datas, init, ctrl, state=state), repeat)
-    return batch * steps / t
+def plants_of(jobs: list[sweep.Job]) -> list[Any]:
+    """The compiled plants the workers draw for ``jobs`` (drawn here the same way)."""
+    w = engine._worker()
+    return [w.plant(j)[1] for j in jobs]
+
+
+def engine_limit_steps_s(rigs: list[Any], threads: int, nstep: int, repeat: int) -> float:
+    """Bare batched stepping of these plants, controls fixed at hover [sim-steps/s]."""
+    b = mujoco.batch.Batch(rigs[0].model, nsim=len(rigs), nthread=threads)
+    b.set_models([r.model for r in rigs])
+    key = mujoco.mj_name2id(rigs[0].model, mujoco.mjtObj.mjOBJ_KEY, "hover")
+    b.reset(keyframe=key)
+    b.step(nstep=10)
+    return len(rigs) * nstep / best(lambda: b.step(nstep=nstep), repeat)
+
+
+def sweep_steps_s(jobs: list[sweep.Job], workers: int, repeat: int) -> float:
+    """Closed-loop sweep throughput [physics steps/s] (warm pool, plants compiled)."""
+    sweep.run_sweep(jobs, workers=workers, progress=False)  # compile the plants in the workers
+    rate = 0.0
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        table = sweep.run_sweep(jobs, workers=workers, progress=False)
+        dt = time.perf_counter() - t0
+        rate = max(rate, sum(r["physics_steps"] for r in table.rows) / dt)
+    return rate
 
 
 def sampled_ivp(rhs, x0: np.ndarray, ctrl, n: int, dt: float, method: str, rtol: float,
@@ -156,9 +150,8 @@ def sampled_ivp(rhs, x0: np.ndarray, ctrl, n: int, dt: float, method: str, rtol:
     out = np.empty((n + 1, 6))
     out[0] = x
     ctrl.reset(1)
-    lo, hi = ctrl.model.omega_min, ctrl.model.omega_max
     for k in range(n):
-        om = np.clip(ctrl.update(k * dt, x[None], om[None]).omega[0], lo, hi)
+        om = ctrl.update(k * dt, x[None], om[None]).omega[0]
         sol = solve_ivp(rhs, (k * dt, (k + 1) * dt), x, method=method, rtol=rtol, atol=atol,
                         args=(om,))
         x = sol.y[:, -1]
@@ -166,113 +159,37 @@ def sampled_ivp(rhs, x0: np.ndarray, ctrl, n: int, dt: float, method: str, rtol:
     return out
 
 
-def ivp_comparison(sc: Scenario, repeat: int) -> dict[str, Any]:
+def ivp_comparison(spec, duration: float, repeat: int) -> dict[str, Any]:
     """solve_ivp vs MuJoCo per simulated second, each at its own error level (see module)."""
+    sc = dataclasses.replace(spec.scenario, duration_s=duration)
     rig = sc.build_rig()
-    model = sweep.controllers_model(sc)
-    dt = sc.control_period_s
-    n = sc.control_steps()
+    model = controllers_model(sc)
+    cfg = controller_config("lqr", spec)
+    dt, n = sc.control_period_s, sc.control_steps()
     x0 = np.concatenate([sc.initial_angles_rad, sc.initial_rates_rad_s])
     # MuJoCo's discretization error: the 1 ms run against the same closed loop at 1/20 step.
-    coarse = simulate(sc, qc.make("lqr", model, {}), rig=rig)
-    fine_sc = dataclasses.replace(sc, timestep_s=rig.model.opt.timestep / 20)
-    fine = simulate(fine_sc, qc.make("lqr", model, {}))
+    coarse = simulate(sc, qc.make("lqr", model, cfg), rig=rig)
+    fine = simulate(dataclasses.replace(sc, timestep_s=rig.model.opt.timestep / 20),
+                    qc.make("lqr", model, cfg))
     mj_err = float(np.max(np.abs(coarse.x[:, :3] - fine.x[:, :3])))
-    job = sweep.Job(0, "lqr", sc)
-    sweep.run_batch([job])
-    mj_s = best(lambda: sweep.run_batch([job]), repeat) / sc.duration_s
-    exact = ExactModel(rig.params)
-    models = {
-        "seed_rhs": lambda t, x, om: seed_rhs(model, x, om),
-        "exact": lambda t, x, om: np.concatenate([x[3:], exact.locked_accel(x, om)]),
-    }
+    mj_s = best(lambda: simulate(sc, qc.make("lqr", model, cfg), rig=rig), repeat) / duration
+
+    def rhs(t, x, om):
+        return seed_rhs(model, x, om)
+
+    ref = sampled_ivp(rhs, x0, qc.make("lqr", model, cfg), n, dt, "DOP853", 1e-12, 1e-14)
     out: dict[str, Any] = {"mujoco_error_rad": mj_err, "mujoco_s_per_sim_s": mj_s,
-                           "horizon_s": sc.duration_s}
-    for name, rhs in models.items():
-        ctrl = qc.make("lqr", model, {})
-        ref = sampled_ivp(rhs, x0, ctrl, n, dt, "DOP853", 1e-12, 1e-14)
-        chosen = None
-        for rtol in (1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-9):
-            xs = sampled_ivp(rhs, x0, ctrl, n, dt, "RK45", rtol, rtol * 1e-3)
-            err = float(np.max(np.abs(xs[:, :3] - ref[:, :3])))
-            if err <= mj_err:
-                chosen = (rtol, err)
-                break
-        if chosen is None:
-            out[name] = {"matched": False}
-            continue
-        rtol, err = chosen
-        t = best(lambda: sampled_ivp(rhs, x0, ctrl, n, dt, "RK45", rtol, rtol * 1e-3),
-                 max(1, repeat - 1))
-        out[name] = {"matched": True, "rtol": rtol, "atol": rtol * 1e-3, "error_rad": err,
-                     "s_per_sim_s": t / sc.duration_s,
-                     "speedup": t / sc.duration_s / mj_s}
-    return out
-
-
-def scaling(repeat: int, plot: str | None) -> dict[str, Any]:
-    """Sweep wall time against run length and against the number of runs (all cores,
-    the package's LQR, warm pool): linear growth shows as a constant time per step."""
-    cores = sweep.default_workers()
-    base = dataclasses.replace(Scenario(), name="nominal")
-    sweep.run_sweep(sweep.monte_carlo_jobs(["lqr"], cores, 0, base)[:cores], workers=cores,
-                    progress=False)
-
-    def measure(n: int, duration: float) -> dict[str, float]:
-        jobs = sweep.monte_carlo_jobs(["lqr"], n, 0, dataclasses.replace(base,
-                                                                          duration_s=duration))
-        sweep.run_sweep(jobs, workers=cores, progress=False)  # plants compiled in the workers
-        t = best(lambda: sweep.run_sweep(jobs, workers=cores, progress=False), repeat)
-        steps = n * round(duration / 1e-3)
-        return {"runs": n, "duration_s": duration, "physics_steps": steps, "wall_s": t,
-                "us_per_step": t / steps * 1e6}
-
-    out = {"cores": cores,
-           "by_duration": [measure(64, d) for d in (0.5, 1.0, 2.0, 4.0)],
-           "by_runs": [measure(n, 1.0) for n in (16, 32, 64, 128, 256)]}
-    if plot:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-
-        fig, axes = plt.subplots(1, 2, figsize=(9, 3.6))
-        for ax, key, xkey, xlabel in ((axes[0], "by_duration", "duration_s",
-                                       "run length [s] (64 runs)"),
-                                      (axes[1], "by_runs", "runs", "runs (1 s each)")):
-            xs = np.array([r[xkey] for r in out[key]], dtype=float)
-            ys = np.array([r["wall_s"] for r in out[key]])
-            slope, icpt = np.polyfit(xs, ys, 1)
-            ax.plot(xs, ys, "o", label="measured")
-            sign = "+" if icpt >= 0 else "-"
-            ax.plot(xs, slope * xs + icpt, "-",
-                    label=f"linear fit: {slope:.3g} s per unit {sign} {abs(icpt):.2g} s")
-            ax.set_xlabel(xlabel)
-            ax.set_ylabel("sweep wall time [s]")
-            ax.grid(True, alpha=0.3)
-            ax.legend()
-        fig.suptitle(f"quadrig sweep cost, LQR, {cores} worker processes")
-        fig.tight_layout()
-        fig.savefig(plot, dpi=110)
-        plt.close(fig)
-    return out
-
-
-def batching(repeat: int) -> dict[str, Any]:
-    """Cost per run-step of one batch against its size, in this process (1 s runs on
-    distinct random plants), next to bare ``mj_step``: where batched stepping pays."""
-    rig = load_rig()
-    sc = dataclasses.replace(Scenario(), name="nominal", duration_s=1.0)
-    out: dict[str, Any] = {"bare_mj_step_us": bare_step_us(rig, 20000, repeat), "batches": []}
-    for b in (1, 2, 4, 8, 16, 32, 64):
-        row: dict[str, Any] = {"runs": b}
-        for label, fac in (("vectorized_lqr", vectorized_factory),
-                           ("per_run_lqr", sweep.default_factory)):
-            jobs = sweep.monte_carlo_jobs(["lqr"], b, 0, sc)
-            sweep.run_batch(jobs, fac)
-            t = best(lambda: sweep.run_batch(jobs, fac), repeat)
-            row[f"{label}_us_per_run_step"] = t / (b * 1000) * 1e6
-        out["batches"].append(row)
+                           "horizon_s": duration}
+    for rtol in (1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-9):
+        xs = sampled_ivp(rhs, x0, qc.make("lqr", model, cfg), n, dt, "RK45", rtol, rtol * 1e-3)
+        err = float(np.max(np.abs(xs[:, :3] - ref[:, :3])))
+        if err <= mj_err:
+            t = best(lambda: sampled_ivp(rhs, x0, qc.make("lqr", model, cfg), n, dt, "RK45",
+                                         rtol, rtol * 1e-3), repeat)
+            out.update(matched=True, rtol=rtol, error_rad=err, ivp_s_per_sim_s=t / duration,
+                       speedup=t / duration / mj_s)
+            return out
+    out["matched"] = False
     return out
 
 
@@ -281,117 +198,64 @@ def batching(repeat: int) -> dict[str, Any]:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--json", action="store_true", help="print one JSON object")
-    ap.add_argument("--repeat", type=int, default=3, help="repetitions per timing (best kept)")
-    ap.add_argument("--runs", type=int, default=512,
-                    help="Monte-Carlo runs of the sweep measurements")
-    ap.add_argument("--sweep-duration", type=float, default=10.0,
-                    help="run length in the sweep measurements [s] (the nominal horizon)")
-    ap.add_argument("--duration", type=float, default=10.0,
-                    help="length of the single closed-loop run [s]")
-    ap.add_argument("--ivp-duration", type=float, default=2.0,
+    ap.add_argument("--repeat", type=int, default=2, help="repetitions per timing (best kept)")
+    ap.add_argument("--runs", type=int, default=256, help="Monte-Carlo plants per sweep")
+    ap.add_argument("--duration", type=float, default=2.0, help="sweep run length [s]")
+    ap.add_argument("--ivp-duration", type=float, default=1.0,
                     help="horizon of the solve_ivp comparison [s]")
     ap.add_argument("--quick", action="store_true", help="small sizes (a smoke test)")
-    ap.add_argument("--scaling", action="store_true",
-                    help="instead: sweep cost vs run length and vs number of runs (JSON)")
-    ap.add_argument("--plot", default=None, help="with --scaling: write this PNG")
-    ap.add_argument("--batching", action="store_true",
-                    help="instead: cost per run-step against the batch size (JSON)")
     args = ap.parse_args(argv)
-    if args.batching:
-        print(json.dumps(batching(args.repeat), indent=2))
-        return 0
-    if args.scaling:
-        print(json.dumps(scaling(args.repeat, args.plot), indent=2))
-        return 0
     if args.quick:
-        args.repeat, args.runs, args.duration, args.ivp_duration = 2, 8, 0.5, 0.2
-        args.sweep_duration = 0.2
-    for name in ("repeat", "runs"):
-        if getattr(args, name) < 1:
-            print(f"bench: --{name} must be >= 1", file=sys.stderr)
-            return 2
-    if not (args.duration > 0 and args.ivp_duration > 0 and args.sweep_duration > 0):
-        print("bench: durations must be > 0", file=sys.stderr)
+        args.repeat, args.runs, args.duration, args.ivp_duration = 1, 8, 0.2, 0.1
+    if args.repeat < 1 or args.runs < 1 or not (args.duration > 0 and args.ivp_duration > 0):
+        print("bench: --repeat and --runs must be >= 1 and durations > 0", file=sys.stderr)
         return 2
-
-    cores = sweep.default_workers()
+    t_start = time.perf_counter()
+    cores = engine.default_workers()
+    spec = load_scenario("nominal")
     rig = load_rig()
-    sc = dataclasses.replace(Scenario(), name="nominal", duration_s=args.duration)
-    raw: dict[str, Any] = {"machine": machine(), "cores": cores, "run_duration_s": args.duration,
-                           "sweep_runs": args.runs, "repeat": args.repeat,
+    raw: dict[str, Any] = {"machine": machine(), "cores": cores, "sweep_runs": args.runs,
+                           "sweep_run_duration_s": args.duration, "repeat": args.repeat,
                            "load_average_before": os.getloadavg()[0]}
+    bare = raw["bare_mj_step_us"] = bare_step_us(rig, 20000 if not args.quick else 2000,
+                                                 args.repeat)
+    raw["single_run_us_per_step"] = single_run_us(spec, args.repeat)
 
-    bare = bare_step_us(rig, 20000 if not args.quick else 2000, args.repeat)
-    raw["bare_mj_step_us"] = bare
-    cl = closed_loop_us(sc, args.repeat)
-    raw.update(cl)
-
-    sweep_sc = dataclasses.replace(sc, duration_s=args.sweep_duration)
-
-    def make_jobs(seed: int) -> list[sweep.Job]:
-        return sweep.monte_carlo_jobs(["lqr"], args.runs, seed, sweep_sc)
-
-    tasks = sweep.plan_tasks(make_jobs(1))
-    raw.update(sweep_run_duration_s=args.sweep_duration, sweep_tasks=len(tasks),
-               sweep_batch_runs=max(len(t.jobs) for t in tasks))
-    sweep.run_sweep(make_jobs(0)[:cores], workers=cores, progress=False)  # start the pool
-    # Repetitions interleave every variant (a burst of other work on the shared machine then
-    # hits all of them alike); each keeps its best. Every repetition is a fresh Monte-Carlo
-    # sweep (master seed 1, 2, ...: new plants, each compiled once as in real use).
-    nstep = 1000 if not args.quick else 100
-    variants = [(label, fac, w) for label, fac in (("vectorized_lqr", vectorized_factory),
-                                                   ("per_run_lqr", sweep.default_factory))
-                for w in (cores, 1)]
+    sc = dataclasses.replace(spec.scenario, name="bench", duration_s=args.duration)
+    steps = sc.control_steps()
+    # The same plants for every controller (common random numbers) and for the limit.
+    plant_jobs = sweep.monte_carlo_jobs(["lqr"], args.runs, 1, sc)
+    rigs = plants_of(plant_jobs)
+    limit = raw["engine_limit_steps_s"] = engine_limit_steps_s(rigs, cores, min(steps, 1000),
+                                                               args.repeat)
+    raw["engine_limit_one_thread_steps_s"] = engine_limit_steps_s(rigs, 1, min(steps, 1000),
+                                                                  args.repeat)
+    ratios: dict[str, Any] = {}
     rates: dict[str, float] = {}
-    out: dict[str, sweep.SweepTable] = {}
-    for rep in range(args.repeat):
-        for key, threads, batch in (("engine_limit_steps_s", cores, 64 * cores),
-                                    ("engine_limit_one_thread_steps_s", 0, 64)):
-            rates[key] = max(rates.get(key, 0.0),
-                             engine_limit_steps_s(rig, threads, batch, nstep, 1))
-        jobs = make_jobs(rep + 1)
-        for label, fac, w in variants:
-            t0 = time.perf_counter()
-            table = sweep.run_sweep(jobs, workers=w, factory=fac, progress=False)
-            rate = sum(r["physics_steps"] for r in table.rows) / (time.perf_counter() - t0)
-            key = f"sweep_{label}_{'all_cores' if w == cores else 'one_worker'}"
-            out.setdefault(key, table)
-            rates[f"{key}_steps_s"] = max(rates.get(f"{key}_steps_s", 0.0), rate)
-    raw.update(rates)
-    limit = raw["engine_limit_steps_s"]
-    itse_diff = max(abs(a["itse"] - b["itse"]) / abs(b["itse"]) for a, b in
-                    zip(out["sweep_vectorized_lqr_all_cores"].rows,
-                        out["sweep_per_run_lqr_all_cores"].rows))
-    raw["vectorized_vs_per_run_max_itse_rel_diff"] = itse_diff
-    vec_all = raw["sweep_vectorized_lqr_all_cores_steps_s"]
-    vec_one = raw["sweep_vectorized_lqr_one_worker_steps_s"]
-    per_all = raw["sweep_per_run_lqr_all_cores_steps_s"]
-    per_one = raw["sweep_per_run_lqr_one_worker_steps_s"]
-
-    ivp_sc = dataclasses.replace(sc, duration_s=args.ivp_duration)
-    ivp = ivp_comparison(ivp_sc, args.repeat)
-    raw["solve_ivp"] = ivp
-
-    ratios = {
-        "closed_loop_vs_bare": cl["engine_single_run_us_per_step"] / bare,
-        "closed_loop_simulate_vs_bare": cl["simulate_us_per_step"] / bare,
-        "closed_loop_floor_vs_bare": (bare + cl["lqr_update_us"]) / bare,
-        "sweep_vs_engine_limit": vec_all / limit,
-        "sweep_vs_engine_limit_per_run_controller": per_all / limit,
-        "parallel_efficiency": vec_all / (cores * vec_one),
-        "parallel_efficiency_per_run_controller": per_all / (cores * per_one),
-        "speedup_vs_solve_ivp": (ivp["seed_rhs"]["speedup"] if ivp["seed_rhs"].get("matched")
-                                 else None),
-        "speedup_vs_solve_ivp_exact_model": (ivp["exact"]["speedup"]
-                                             if ivp["exact"].get("matched") else None),
-    }
+    for name in CONTROLLERS:
+        cfg = controller_config(name, spec)
+        jobs = sweep.monte_carlo_jobs([name], args.runs, 1, sc, configs={name: cfg})
+        rate = rates[name] = sweep_steps_s(jobs, cores, args.repeat)
+        raw[f"sweep_{name}_steps_s"] = rate
+        ratios[f"sweep_vs_engine_limit_{name.replace('-', '_')}"] = rate / limit
+    lqr_jobs = sweep.monte_carlo_jobs(["lqr"], args.runs, 1, sc,
+                                      configs={"lqr": controller_config("lqr", spec)})
+    one = raw["sweep_lqr_one_worker_steps_s"] = sweep_steps_s(lqr_jobs, 1, args.repeat)
+    ratios["single_run_vs_bare"] = raw["single_run_us_per_step"] / bare
+    mc_steps = 1000 * 10.0 * 1000  # 1,000 plants x 10 s at 1 kHz, per controller
+    ratios["mc1000_projected_s"] = sum(mc_steps / r for r in rates.values())
+    ratios["parallel_efficiency"] = rates["lqr"] / (cores * one)
+    ivp = raw["solve_ivp"] = ivp_comparison(spec, args.ivp_duration, args.repeat)
+    ratios["speedup_vs_solve_ivp"] = ivp.get("speedup")
+    engine.shutdown_pool()
     goals = {}
     for k, (op, g) in GOALS.items():
         v = ratios[k]
         goals[k] = {"goal": f"{op} {g}", "met": (v is not None and (v <= g if op == "<=" else
                                                                       v >= g))}
     raw["load_average_after"] = os.getloadavg()[0]  # others' work on the machine, if any
-    result = {"ratios": ratios, "goals": goals, "raw": raw}
+    raw["bench_wall_s"] = time.perf_counter() - t_start
+    result = {**ratios, "goals": goals, "raw": raw}
     if args.json:
         print(json.dumps(result, indent=2, default=float))
     else:

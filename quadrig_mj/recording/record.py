@@ -395,56 +395,28 @@ def info_layout(controller_name: str, info: Mapping[str, np.ndarray], n_rows: in
     return PackedLayout(f"quadrig.controllers.{cname}Info{suffix}", fields), keymap
 
 
-class Recorder:
-    """Observer that writes one run to an MCAP file; also a context manager.
+class Instrument:
+    """The instrumentation of a run, written once for every sink: the channels, schemas,
+    metadata and the bulk encoding of each block of steps (see the module docstring).
 
-    Use as ``with Recorder(path) as rec: simulate(scenario, ctrl, observers=[rec])``:
-    leaving the block by an exception (Ctrl-C included) finishes the file with status
-    ``interrupted`` and every step simulated so far.
-
-    Parameters
-    ----------
-    path:
-        Output file; opened at once, so a bad path fails before the run.
-    force:
-        Replace an existing file (otherwise :class:`QuadrigError`).
-    flush_interval_s:
-        Simulated time between flushes to disk (chunk boundaries).
-    tf_rate_hz:
-        Rate of ``/tf`` messages; the control rate at most.
-    metrics:
-        ``Result -> {name: float}``, evaluated at the end and stored.
-    seed:
-        Seed of any randomness in the run (stored; ``None`` = the run is deterministic).
-    metadata:
-        Extra ``str -> JSON-able`` entries for the ``quadrig.run`` metadata.
+    A sink is a writer with the interface of
+    :class:`~quadrig_mj.recording.mcapio.BulkMcapWriter` (``register_schema``,
+    ``register_channel``, ``add_message(s)``, ``add_metadata``, ``add_attachment``,
+    ``flush``): :class:`Recorder` writes an MCAP file, :class:`quadrig_mj.recording.live.LiveStream`
+    streams the same messages to Foxglove over its WebSocket protocol. Subclasses set
+    ``flush_interval_s`` (simulated time per encoded block), ``tf_rate_hz``, ``seed``,
+    ``extra`` (metadata), ``_emitted = 0``, ``_k = -1`` and provide :meth:`_writer`.
     """
 
-    def __init__(self, path: str | os.PathLike[str], *, force: bool = False,
-                 flush_interval_s: float = 1.0, tf_rate_hz: float = 100.0,
-                 metrics: Callable[[Any], Mapping[str, float]] | None = None,
-                 seed: int | None = None, metadata: Mapping[str, Any] | None = None) -> None:
-        for name, v in (("flush_interval_s", flush_interval_s), ("tf_rate_hz", tf_rate_hz)):
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise QuadrigError(f"recorder: {name} = {v!r} must be a finite number > 0")
-        self.path = Path(path)
-        self.flush_interval_s = float(flush_interval_s)
-        self.tf_rate_hz = float(tf_rate_hz)
-        self.metrics = metrics
-        self.seed = seed
-        self.extra = dict(metadata or {})
-        self._w: BulkMcapWriter | None = None
-        self._run: Any = None
-        self._done = True  # until the output is open: cleanup then has nothing to do
-        # A new file is created in place (a killed run leaves its flushed part there, for
-        # ``quadrig recover``); an existing one (--force) is replaced only at the end.
-        self._out = AtomicOutput(self.path, force, direct_if_new=True)
-        self._file = self._out.file
-        self._done = False
-        self._k = -1
-        self._emitted = 0
-        self._wall0 = time.perf_counter()
-        self.status: str | None = None
+    flush_interval_s: float
+    tf_rate_hz: float
+    seed: int | None
+    extra: dict[str, Any]
+    _w: Any = None
+    _run: Any = None
+
+    def _writer(self) -> Any:
+        raise NotImplementedError
 
     # --------------------------------------------------------------- observer API
     def start(self, run: Any) -> None:
@@ -458,7 +430,7 @@ class Recorder:
         self._qpos = np.full((run.n_steps + 1, m.nq), np.nan)
         self._b = m.actuator_gear[rig.aero, 2].copy()  # thrust = gear_z * ctrl (= Omega^2)
         self._tree = TransformTree(rig)
-        w = self._w = BulkMcapWriter(self._file, library=f"quadrig/{versions()['quadrig']}")
+        w = self._w = self._writer()
         ctrl = run.controller
         lumped = getattr(ctrl, "model", None)
         meta = {
@@ -519,6 +491,134 @@ class Recorder:
             self._emit(run, k + 1)
             self._w.flush()  # type: ignore[union-attr]
 
+    # --------------------------------------------------------------- encoding
+    def _emit(self, run: Any, upto: int, final: bool = False) -> None:
+        """Encode steps [emitted, upto) (and the final state row ``upto`` if ``final``)."""
+        a, b = self._emitted, upto
+        w = self._w
+        assert w is not None
+        nb = b + 1 if final else b
+        if nb > a:
+            n = nb - a
+            k = np.arange(a, nb, dtype=np.uint64)
+            t_ns = k * np.uint64(self._period_ns)
+            rows = STATE_LAYOUT.empty(n)
+            rows["t_s"] = run.t[a:nb]
+            x = run.x[a:nb]
+            for i, name in enumerate(("phi_rad", "theta_rad", "psi_rad", "phi_dot_rad_s",
+                                      "theta_dot_rad_s", "psi_dot_rad_s")):
+                rows[name] = x[:, i]
+            for name, v in zip(("phi_ref_rad", "theta_ref_rad", "psi_ref_rad"), REFERENCE_RAD):
+                rows[name] = v
+            om = run.omega[a:nb]
+            rows["omega_rad_s"] = om
+            rows["thrust_n"] = self._b * run.thrust_scale[a:nb] * np.square(om)  # gear * ctrl
+            rows["prop_angle_rad"] = self._qpos[a:nb][:, self._rig.prop_qpos]
+            w.add_messages(self._ch_state, t_ns, rows, STATE_LAYOUT.size)
+            sel = np.flatnonzero(k % np.uint64(self._tf_every) == 0)
+            if final and (not len(sel) or sel[-1] != n - 1):
+                sel = np.append(sel, n - 1)
+            if len(sel):
+                for t, raw, size in self._tree.encode(t_ns[sel], self._qpos[a:nb][sel]):
+                    w.add_messages(self._ch_tf, t, raw, size)
+        if b > a:
+            n = b - a
+            t_ns = np.arange(a, b, dtype=np.uint64) * np.uint64(self._period_ns)
+            rows = COMMAND_LAYOUT.empty(n)
+            rows["t_s"] = run.t[a:b]
+            rows["omega_cmd_rad_s"] = run.omega_cmd[a:b]
+            rows["saturated"] = run.saturated[a:b]
+            w.add_messages(self._ch_cmd, t_ns, rows, COMMAND_LAYOUT.size)
+            self._emit_info(run, a, b, t_ns)
+        self._emitted = b
+
+    def _register_info(self, run: Any, n_rows: int = 1) -> None:
+        """A channel for the ``Command.info`` keys not seen yet (one per new set)."""
+        w = self._w
+        assert w is not None
+        new = [k for k in run.info if k not in self._info_keys]
+        if new:
+            suffix = "" if not self._info else f"_{len(self._info) + 1}"
+            layout, keymap = info_layout(getattr(run.controller, "name", "controller"),
+                                         {k: run.info[k] for k in new}, n_rows, suffix)
+            sid = w.register_schema(layout.full_name, "protobuf", layout.descriptor_set())
+            topic = TOPIC_INFO if not self._info else f"{TOPIC_INFO}{suffix}"
+            meta = {"keys": json.dumps({k: {"field": f, "shape": list(s)}
+                                        for k, (f, s) in keymap.items()})}
+            cid = w.register_channel(topic, "protobuf", sid, meta)
+            self._info.append((cid, layout, keymap))
+            self._info_keys.update(new)
+
+    def _emit_info(self, run: Any, a: int, b: int, t_ns: np.ndarray) -> None:
+        w = self._w
+        assert w is not None
+        self._register_info(run, b - a)
+        for cid, layout, keymap in self._info:
+            rows = layout.empty(b - a)
+            rows["t_s"] = run.t[a:b]
+            for key, (fname, shape) in keymap.items():
+                v = run.info[key][a:b]
+                rows[fname] = v.reshape(b - a, -1) if shape else v
+            w.add_messages(cid, t_ns, rows, layout.size)
+
+
+
+class Recorder(Instrument):
+    """Observer that writes one run to an MCAP file; also a context manager.
+
+    Use as ``with Recorder(path) as rec: simulate(scenario, ctrl, observers=[rec])``:
+    leaving the block by an exception (Ctrl-C included) finishes the file with status
+    ``interrupted`` and every step simulated so far.
+
+    Parameters
+    ----------
+    path:
+        Output file; opened at once, so a bad path fails before the run.
+    force:
+        Replace an existing file (otherwise :class:`QuadrigError`).
+    flush_interval_s:
+        Simulated time between flushes to disk (chunk boundaries).
+    tf_rate_hz:
+        Rate of ``/tf`` messages; the control rate at most.
+    metrics:
+        ``Result -> {name: float}``, evaluated at the end and stored.
+    seed:
+        Seed of any randomness in the run (stored; ``None`` = the run is deterministic).
+    metadata:
+        Extra ``str -> JSON-able`` entries for the ``quadrig.run`` metadata.
+    """
+
+    def __init__(self, path: str | os.PathLike[str], *, force: bool = False,
+                 flush_interval_s: float = 1.0, tf_rate_hz: float = 100.0,
+                 metrics: Callable[[Any], Mapping[str, float]] | None = None,
+                 seed: int | None = None, metadata: Mapping[str, Any] | None = None) -> None:
+        for name, v in (("flush_interval_s", flush_interval_s), ("tf_rate_hz", tf_rate_hz)):
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise QuadrigError(f"recorder: {name} = {v!r} must be a finite number > 0")
+        self.path = Path(path)
+        self.flush_interval_s = float(flush_interval_s)
+        self.tf_rate_hz = float(tf_rate_hz)
+        self.metrics = metrics
+        self.seed = seed
+        self.extra = dict(metadata or {})
+        self._w: BulkMcapWriter | None = None
+        self._run: Any = None
+        self._done = True  # until the output is open: cleanup then has nothing to do
+        # A new file is created in place (a killed run leaves its flushed part there, for
+        # ``quadrig recover``); an existing one (--force) is replaced only at the end.
+        self._out = AtomicOutput(self.path, force, direct_if_new=True)
+        self._file = self._out.file
+        self._done = False
+        self._k = -1
+        self._emitted = 0
+        self._wall0 = time.perf_counter()
+        self.status: str | None = None
+
+    # --------------------------------------------------------------- observer API
+    def _writer(self) -> BulkMcapWriter:
+        return BulkMcapWriter(self._file, library=f"quadrig/{versions()['quadrig']}")
+
+    # --------------------------------------------------------------- observer API
     def finish(self, run: Any, result: Any) -> None:
         n = result.n
         self._k = n - 1
@@ -563,69 +663,6 @@ class Recorder:
                     raise
 
     # --------------------------------------------------------------- internals
-    def _emit(self, run: Any, upto: int, final: bool = False) -> None:
-        """Encode steps [emitted, upto) (and the final state row ``upto`` if ``final``)."""
-        a, b = self._emitted, upto
-        w = self._w
-        assert w is not None
-        nb = b + 1 if final else b
-        if nb > a:
-            n = nb - a
-            k = np.arange(a, nb, dtype=np.uint64)
-            t_ns = k * np.uint64(self._period_ns)
-            rows = STATE_LAYOUT.empty(n)
-            rows["t_s"] = run.t[a:nb]
-            x = run.x[a:nb]
-            for i, name in enumerate(("phi_rad", "theta_rad", "psi_rad", "phi_dot_rad_s",
-                                      "theta_dot_rad_s", "psi_dot_rad_s")):
-                rows[name] = x[:, i]
-            for name, v in zip(("phi_ref_rad", "theta_ref_rad", "psi_ref_rad"), REFERENCE_RAD):
-                rows[name] = v
-            om = run.omega[a:nb]
-            rows["omega_rad_s"] = om
-            rows["thrust_n"] = self._b * run.thrust_scale[a:nb] * np.square(om)  # gear * ctrl
-            rows["prop_angle_rad"] = self._qpos[a:nb][:, self._rig.prop_qpos]
-            w.add_messages(self._ch_state, t_ns, rows, STATE_LAYOUT.size)
-            sel = np.flatnonzero(k % np.uint64(self._tf_every) == 0)
-            if final and (not len(sel) or sel[-1] != n - 1):
-                sel = np.append(sel, n - 1)
-            if len(sel):
-                for t, raw, size in self._tree.encode(t_ns[sel], self._qpos[a:nb][sel]):
-                    w.add_messages(self._ch_tf, t, raw, size)
-        if b > a:
-            n = b - a
-            t_ns = np.arange(a, b, dtype=np.uint64) * np.uint64(self._period_ns)
-            rows = COMMAND_LAYOUT.empty(n)
-            rows["t_s"] = run.t[a:b]
-            rows["omega_cmd_rad_s"] = run.omega_cmd[a:b]
-            rows["saturated"] = run.saturated[a:b]
-            w.add_messages(self._ch_cmd, t_ns, rows, COMMAND_LAYOUT.size)
-            self._emit_info(run, a, b, t_ns)
-        self._emitted = b
-
-    def _emit_info(self, run: Any, a: int, b: int, t_ns: np.ndarray) -> None:
-        w = self._w
-        assert w is not None
-        new = [k for k in run.info if k not in self._info_keys]
-        if new:
-            suffix = "" if not self._info else f"_{len(self._info) + 1}"
-            layout, keymap = info_layout(getattr(run.controller, "name", "controller"),
-                                         {k: run.info[k] for k in new}, b - a, suffix)
-            sid = w.register_schema(layout.full_name, "protobuf", layout.descriptor_set())
-            topic = TOPIC_INFO if not self._info else f"{TOPIC_INFO}{suffix}"
-            meta = {"keys": json.dumps({k: {"field": f, "shape": list(s)}
-                                        for k, (f, s) in keymap.items()})}
-            cid = w.register_channel(topic, "protobuf", sid, meta)
-            self._info.append((cid, layout, keymap))
-            self._info_keys.update(new)
-        for cid, layout, keymap in self._info:
-            rows = layout.empty(b - a)
-            rows["t_s"] = run.t[a:b]
-            for key, (fname, shape) in keymap.items():
-                v = run.info[key][a:b]
-                rows[fname] = v.reshape(b - a, -1) if shape else v
-            w.add_messages(cid, t_ns, rows, layout.size)
-
     def _close(self, status: str, message: str, n: int, metrics: Mapping[str, float]) -> None:
         w = self._w
         assert w is not None
