@@ -42,6 +42,8 @@ MAX_MODEL_GEOMS = 2_000
 #: What one chunk of a recording may inflate to, and all chunks of one read together.
 MAX_CHUNK_BYTES = 256 * MiB
 MAX_DECOMPRESSED_BYTES = 8192 * MiB
+#: Memory one closed loop's histories may take [bytes] (refused before allocating).
+MAX_LOOP_BYTES = 8192 * MiB
 
 
 def check_count(option: str, value: int, limit: int, minimum: int = 1) -> int:

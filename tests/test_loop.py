@@ -129,3 +129,11 @@ def test_a_batch_needs_one_layout_and_period(lumped):  # noqa: F811
     slow = dataclasses.replace(BASE, control_period_s=0.002)
     with pytest.raises(QuadrigError, match="one control period"):
         Loop([BASE, slow])
+
+
+def test_a_loop_too_large_for_memory_is_refused_before_allocating():
+    from quadrig_mj.errors import QuadrigError
+
+    long = dataclasses.replace(BASE, duration_s=1000.0)  # 1e6 control steps each
+    with pytest.raises(QuadrigError, match="GiB of histories, more than the limit"):
+        Loop([long] * 40)

@@ -40,6 +40,7 @@ import numpy as np
 
 from quadrig_controllers.base import as_batch
 from quadrig_mj.errors import QuadrigError
+from quadrig_mj.limits import MAX_LOOP_BYTES
 from quadrig_mj.plant.model import Rig
 from quadrig_mj.plant.rotor import aero_ctrl, motor_ctrl
 from quadrig_mj.sim.faults import FaultPlan
@@ -207,6 +208,12 @@ class Loop:
         self.n_steps = np.array([sc.control_steps() for sc in self.scenarios])
         N = int(self.n_steps.max())
         self.keep_full = keep == "full"
+        per_step = 8 * (15 + (14 if self.keep_full else 0) + 4)  # state, command, sensed, ...
+        if (N + 1) * n * per_step > MAX_LOOP_BYTES:
+            raise QuadrigError(f"{n} runs of {N} control steps need "
+                               f"{(N + 1) * n * per_step / 2**30:.1f} GiB of histories, more "
+                               f"than the limit of {MAX_LOOP_BYTES / 2**30:.0f} GiB "
+                               "(quadrig_mj/limits.py): run fewer or shorter runs at once")
 
         # ---- the engine: one batch, each run on its own model if plants differ
         self.batch = mujoco.batch.Batch(m0, nsim=n, nthread=nthread)

@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from quadrig_mj.errors import QuadrigError
+from quadrig_mj.limits import check_horizon
 from quadrig_mj.plant.model import Perturbation, Rig, load_rig
 from quadrig_mj.sim.faults import Fault, Recovery, RotorFault, SensorDropout, TorqueDisturbance
 from quadrig_mj.sim.hardware import HardwareConfig
@@ -112,6 +113,8 @@ class Scenario:
                 and self.seed >= 0):
             raise QuadrigError(f"scenario {self.name}: seed = {self.seed!r} must be an "
                                "integer >= 0")
+        check_horizon(f"scenario {self.name}", self.duration_s,
+                      math.ceil(self.duration_s / self.control_period_s - 1e-9))
 
     @property
     def rng_seed(self) -> int | None:
