@@ -12,9 +12,11 @@ import math
 
 import numpy as np
 
+from quadrig_controllers.base import BatchCommand, Controller
 from quadrig_mj.errors import QuadrigError
-from quadrig_mj.plant.model import load_rig
-from quadrig_mj.plant.rotor import RotorDrive
+from quadrig_mj.plant.analytic import LumpedParams
+from quadrig_mj.sim.loop import simulate
+from quadrig_mj.sim.scenario import Scenario
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -28,30 +30,32 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
+class _Hover(Controller):
+    """Open loop: every rotor at the hover speed of the controllers' model."""
+
+    name = "hover"
+
+    def update(self, t: float, x: np.ndarray, omega: np.ndarray) -> BatchCommand:
+        n = len(x)
+        return BatchCommand(np.full((n, 4), self.model.omega_hover), np.zeros(n, dtype=bool))
+
+
 def run(args: argparse.Namespace) -> int:
     for name, v in (("--duration", args.duration), ("--every", args.every)):
         if not (math.isfinite(v) and v > 0):
             raise QuadrigError(f"{name} {v!r} must be a finite number > 0")
-    rig = load_rig(args.model)
-    for name, a in zip(("phi", "theta", "psi"), args.initial):
-        lo, hi = rig.joint_range(name)
-        if not (math.isfinite(a) and lo < a < hi):
-            raise QuadrigError(f"--initial {name} = {a} rad is outside the joint range "
-                               f"({lo:.4f}, {hi:.4f})")
-    d = rig.make_data("hover")
-    rig.set_state(d, np.concatenate([args.initial, np.zeros(3)]))
-    drive = RotorDrive(rig, d)
-    drive.command(np.full(4, rig.params.omega_hover))
-    dt = rig.model.opt.timestep
+    sc = Scenario(name="hover", initial_angles_rad=tuple(args.initial),
+                  duration_s=args.duration, model_path=args.model, stops="hold")
+    rig = sc.build_rig()
+    result = simulate(sc, _Hover(LumpedParams.from_rig(rig.params)), rig=rig, keep="metrics")
+    dt = sc.control_period_s
     every = max(1, round(args.every / dt))
-    n = round(args.duration / dt)
     print(f"rig {rig.path.name}: hover Omega_ss = {rig.params.omega_hover:.4f} rad/s, "
-          f"timestep {dt * 1e3:g} ms")
+          f"timestep {rig.model.opt.timestep * 1e3:g} ms")
     print(f"{'t [s]':>8} {'phi [rad]':>12} {'theta [rad]':>12} {'psi [rad]':>12}")
-    for k in range(n + 1):
-        if k % every == 0:
-            x = rig.state(d)
-            print(f"{d.time:8.3f} {x[0]:12.6f} {x[1]:12.6f} {x[2]:12.6f}")
-        if k < n:
-            drive.step()
+    for k in range(0, len(result.t), every):
+        x = result.x[k]
+        print(f"{result.t[k]:8.3f} {x[0]:12.6f} {x[1]:12.6f} {x[2]:12.6f}")
+    if result.status != "ok":
+        print(f"stopped: {result.status}: {result.message}")
     return 0

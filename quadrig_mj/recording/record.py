@@ -63,6 +63,7 @@ from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 
 from quadrig_mj import __version__
 from quadrig_mj.errors import QuadrigError
+from quadrig_mj.plant.rotor import thrust_N
 from quadrig_mj.outputs import AtomicOutput, check_output as _check_output
 from quadrig_mj.recording.mcapio import (
     BulkMcapWriter,
@@ -512,7 +513,7 @@ class Instrument:
                 rows[name] = v
             om = run.omega[a:nb]
             rows["omega_rad_s"] = om
-            rows["thrust_n"] = self._b * run.thrust_scale[a:nb] * np.square(om)  # gear * ctrl
+            rows["thrust_n"] = thrust_N(self._b, om, run.thrust_scale[a:nb])
             rows["prop_angle_rad"] = self._qpos[a:nb][:, self._rig.prop_qpos]
             w.add_messages(self._ch_state, t_ns, rows, STATE_LAYOUT.size)
             sel = np.flatnonzero(k % np.uint64(self._tf_every) == 0)
