@@ -3,44 +3,188 @@
 Every shipped controller is a batch controller (``update(t, x (N, 6), omega (N, 4)) ->
 BatchCommand``; a single run is N = 1). Users' scalar controllers
 (:class:`~quadrig_controllers.base.ScalarController`) get the batch interface from
-:func:`~quadrig_controllers.base.as_batch`. Use :func:`make` to build one by its CLI name.
+:func:`~quadrig_controllers.base.as_batch`. Use :func:`make` to build one by its name.
 
-Importing this package does not import MuJoCo: it needs only
-:mod:`quadrig_mj.plant.params`, :mod:`quadrig_mj.plant.analytic` and :mod:`quadrig_mj.errors`.
+The registry (:func:`names`, :func:`resolve`) holds three kinds of names:
+
+- the built-ins (:data:`NAMES`, classes in :data:`CLASSES`);
+- entry points of the group ``quadrig.controllers`` (:data:`ENTRY_POINT_GROUP`) of any
+  installed distribution, e.g. ``mypid = "my_package.pid:PID"`` in its ``pyproject.toml``
+  under ``[project.entry-points."quadrig.controllers"]``;
+- a class given by where it lives: ``package.module:Class`` (importable from
+  ``sys.path``) or ``path/to/file.py:Class``.
+
+See ``docs/adding-a-controller.md``. Importing this package does not import MuJoCo: it needs
+only :mod:`quadrig_mj.plant.params`, :mod:`quadrig_mj.plant.analytic` and
+:mod:`quadrig_mj.errors`.
 """
 
 from __future__ import annotations
 
+import importlib
+import importlib.util
+import re
+import sys
 from collections.abc import Mapping
-from typing import Any
+from importlib.metadata import entry_points
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
-from quadrig_mj.plant.analytic import LumpedParams
 from quadrig_mj.errors import QuadrigError
 
-from .base import BatchCommand, Command, Controller, PerRun, ScalarController, as_batch
-from .feedback_linearization import FeedbackLinearizationController
-from .gain_scheduled import GainScheduledController
-from .lqr import LQRController
-from .sliding_mode import SlidingModeController
+if TYPE_CHECKING:
+    from quadrig_mj.plant.analytic import LumpedParams
 
-#: CLI names, in the order the seed's tables list the controllers.
-NAMES = ("lqr", "gain-scheduled", "feedback-linearization", "sliding-mode")
-#: name -> controller class.
-CLASSES: dict[str, type[Controller]] = {
-    c.name: c for c in (LQRController, GainScheduledController,
-                        FeedbackLinearizationController, SlidingModeController)
+#: Built-in name -> ``module:Class``; the seed's four in the order its tables list them,
+#: then the PID. Listing names imports nothing (``quadrig --help`` stays fast).
+BUILTIN = {
+    "lqr": "quadrig_controllers.lqr:LQRController",
+    "gain-scheduled": "quadrig_controllers.gain_scheduled:GainScheduledController",
+    "feedback-linearization":
+        "quadrig_controllers.feedback_linearization:FeedbackLinearizationController",
+    "sliding-mode": "quadrig_controllers.sliding_mode:SlidingModeController",
+    "pid": "quadrig_controllers.pid:PIDController",
 }
+#: Built-in names.
+NAMES = tuple(BUILTIN)
+#: Entry-point group that plug-in distributions register their controllers under.
+ENTRY_POINT_GROUP = "quadrig.controllers"
 
-__all__ = ["CLASSES", "NAMES", "BatchCommand", "Command", "Controller", "PerRun",
-           "ScalarController", "as_batch", "make"]
+#: Lazy attributes (PEP 562): name -> module that defines it.
+_LAZY = {"BatchCommand": ".base", "Command": ".base", "Controller": ".base",
+         "PerRun": ".base", "ScalarController": ".base", "as_batch": ".base"}
+
+__all__ = ["BUILTIN", "CLASSES", "ENTRY_POINT_GROUP", "NAMES", "BatchCommand", "Command",
+           "Controller", "PerRun", "ScalarController", "as_batch", "describe", "is_spec",
+           "make", "names", "plugin_names", "resolve"]
 
 
-def make(name: str, model: LumpedParams, config: Mapping[str, Any] | None = None) -> Controller:
+def __getattr__(name: str) -> Any:
+    if name == "CLASSES":  # built-in name -> class (imports every built-in)
+        value: Any = {n: _builtin(n) for n in NAMES}
+    elif name in _LAZY:
+        value = getattr(importlib.import_module(_LAZY[name], __name__), name)
+    else:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    globals()[name] = value
+    return value
+
+
+def _builtin(name: str) -> type:
+    mod, _, cls = BUILTIN[name].partition(":")
+    return getattr(importlib.import_module(mod), cls)
+
+
+def plugin_names() -> tuple[str, ...]:
+    """Names of the installed entry points (group ``quadrig.controllers``), sorted; a name
+    that shadows a built-in is left out. Nothing is imported."""
+    seen = {ep.name for ep in entry_points(group=ENTRY_POINT_GROUP)}
+    return tuple(sorted(seen - set(NAMES)))
+
+
+def names() -> tuple[str, ...]:
+    """Every registered name: the built-ins, then the entry points."""
+    return NAMES + plugin_names()
+
+
+def is_spec(name: str) -> bool:
+    """Whether ``name`` is a ``module:Class`` or ``file.py:Class`` reference."""
+    return isinstance(name, str) and ":" in name and name not in NAMES
+
+
+def _load_spec(spec: str) -> Any:
+    where, _, attr = spec.rpartition(":")
+    if not where or not attr:
+        raise QuadrigError(f"controller {spec!r}: expected module:Class or file.py:Class")
+    if where.endswith(".py"):
+        path = Path(where).expanduser().resolve()
+        if not path.is_file():
+            raise QuadrigError(f"controller {spec!r}: no file {path}")
+        mod_name = "quadrig_plugin_" + re.sub(r"\W", "_", str(path))
+        mod = sys.modules.get(mod_name)
+        if mod is None:
+            loader_spec = importlib.util.spec_from_file_location(mod_name, path)
+            if loader_spec is None or loader_spec.loader is None:
+                raise QuadrigError(f"controller {spec!r}: cannot import {path}")
+            mod = importlib.util.module_from_spec(loader_spec)
+            sys.modules[mod_name] = mod  # before exec: dataclasses and pickling look it up
+            try:
+                loader_spec.loader.exec_module(mod)
+            except Exception as e:
+                del sys.modules[mod_name]
+                raise QuadrigError(f"controller {spec!r}: importing {path} failed: "
+                                   f"{type(e).__name__}: {e}") from None
+    else:
+        try:
+            mod = importlib.import_module(where)
+        except ImportError as e:
+            raise QuadrigError(f"controller {spec!r}: cannot import {where} ({e}; is it on "
+                               "PYTHONPATH?)") from None
+    obj = mod
+    for part in attr.split("."):
+        obj = getattr(obj, part, None)
+        if obj is None:
+            raise QuadrigError(f"controller {spec!r}: {where} has no {attr}")
+    return obj
+
+
+def _checked_class(name: str, obj: Any) -> type:
+    if not isinstance(obj, type) or not callable(getattr(obj, "update", None)) \
+            or not callable(getattr(obj, "reset", None)):
+        raise QuadrigError(f"controller {name!r}: {obj!r} is not a controller class (needs "
+                           "update(t, x, omega) and reset(); see docs/adding-a-controller.md)")
+    return obj
+
+
+def resolve(name: str) -> type:
+    """The controller class registered as ``name`` (built-in, entry point or reference).
+
+    Raises :class:`QuadrigError` naming the known controllers if there is none.
+    """
+    if not isinstance(name, str) or not name:
+        raise QuadrigError(f"controller name {name!r} must be a non-empty string (known: "
+                           f"{', '.join(names())})")
+    if name in BUILTIN:
+        return _builtin(name)
+    if is_spec(name):
+        return _checked_class(name, _load_spec(name))
+    for ep in entry_points(group=ENTRY_POINT_GROUP):
+        if ep.name == name:
+            try:
+                obj = ep.load()
+            except Exception as e:
+                raise QuadrigError(f"controller {name!r}: loading entry point {ep.value} "
+                                   f"failed: {type(e).__name__}: {e}") from None
+            return _checked_class(name, obj)
+    raise QuadrigError(f"unknown controller '{name}' (known: {', '.join(names())}; or "
+                       "module:Class, file.py:Class)")
+
+
+def describe(name: str) -> str:
+    """Where ``name`` comes from: ``built-in``, ``entry point (module:Class)`` or
+    ``module:Class``."""
+    if name in BUILTIN:
+        return "built-in"
+    if is_spec(name):
+        return "by reference"
+    for ep in entry_points(group=ENTRY_POINT_GROUP):
+        if ep.name == name:
+            return f"entry point {ep.value}"
+    return "unknown"
+
+
+def make(name: str, model: "LumpedParams", config: Mapping[str, Any] | None = None) -> Any:
     """The controller called ``name`` for the plant model ``model`` with ``config`` gains.
 
     Raises :class:`QuadrigError` for an unknown name or a bad configuration.
     """
-    cls = CLASSES.get(name)
-    if cls is None:
-        raise QuadrigError(f"unknown controller '{name}' (known: {', '.join(NAMES)})")
-    return cls(model, config)
+    cls = resolve(name)
+    try:
+        return cls(model, config)
+    except QuadrigError:
+        raise
+    except TypeError as e:
+        if name in BUILTIN:
+            raise
+        raise QuadrigError(f"controller {name!r}: {cls.__name__}(model, config) failed: "
+                           f"{e}") from None

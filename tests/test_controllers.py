@@ -66,9 +66,9 @@ def test_registry_matches_names():
 
 def test_unknown_controller_names_it_and_lists_all(model):
     with pytest.raises(QuadrigError) as e:
-        make("pid", model)
+        make("no-such-controller", model)
     msg = str(e.value)
-    assert "'pid'" in msg and all(n in msg for n in NAMES) and "\n" not in msg
+    assert "'no-such-controller'" in msg and all(n in msg for n in NAMES) and "\n" not in msg
 
 
 @pytest.mark.parametrize("name", NAMES)
@@ -144,7 +144,8 @@ def test_hover_is_an_equilibrium(name, model):
 def test_saturation_reported(name, model):
     """A large error with stiff gains must hit the rotor limits, and say so."""
     stiff = {"lqr": {"q_angle": 1e8}, "gain-scheduled": {"q_angle": 1e8},
-             "feedback-linearization": {"kp_phi": 1e5}, "sliding-mode": {"k_phi": 10.0}}
+             "feedback-linearization": {"kp_phi": 1e5}, "sliding-mode": {"k_phi": 10.0},
+             "pid": {"kp_phi": 1e5}}
     x = np.array([0.6, 0.0, 0.0, 0.0, 0.0, 0.0])
     cmd = one(make(name, model, stiff[name]), 0.0, x, np.full(4, model.omega_hover))
     assert cmd.saturated
@@ -454,7 +455,8 @@ def batch_states(n: int, seed: int, model: LumpedParams) -> tuple[np.ndarray, np
 BATCH_CONFIGS = [("lqr", {}), ("gain-scheduled", {}), ("gain-scheduled", {"newton_max_iter": 1}),
                  ("gain-scheduled", {"force_full_solve": True}),
                  ("feedback-linearization", {}), ("sliding-mode", {}),
-                 ("sliding-mode", {"boundary_layer": 0.05})]
+                 ("sliding-mode", {"boundary_layer": 0.05}), ("pid", {}),
+                 ("pid", {"kp_phi": 1e4, "ki_phi": 1e4})]
 
 
 def assert_rows_equal(batch: BatchCommand, i: int, single: BatchCommand) -> None:
@@ -662,3 +664,27 @@ def test_defaults_regulate_the_seed_initial_state_on_the_rig(name, model):
     assert res.status == OK, res.message
     assert res.t[-1] == pytest.approx(Scenario().duration_s)
     assert np.max(np.abs(res.x[-1, :3])) < 0.01
+
+
+# ------------------------------------------------------------------------------------ PID
+
+
+def test_pid_integrates_the_error_and_holds_it_while_saturated(model):
+    """Conditional integration: row 0 (small error) integrates e dt on every axis, row 1
+    (large error, stiff gains: the allocation cuts the tilt torques) holds its integrals,
+    and |z| never exceeds integral_limit."""
+    pid = make("pid", model, {"kp_phi": 1e4, "kp_theta": 1e4, "integral_limit": 0.05})
+    pid.reset(2)
+    x = np.array([[1e-4, -2e-4, 3e-4, 0, 0, 0], [0.6, 0.4, 0.0, 0, 0, 0]])
+    w = np.full((2, 4), model.omega_hover)
+    dt = 1e-3
+    for k in range(5):
+        cmd = pid.update(k * dt, x, w)
+    assert not cmd.saturated[0] and cmd.saturated[1]
+    np.testing.assert_allclose(pid.z[0], 4 * dt * x[0, :3], rtol=1e-12)
+    assert np.all(pid.z[1] == 0.0)  # held from the first (saturated) step on
+    assert cmd.info["integrating"][0] == 3 and cmd.info["integrating"][1] == 0
+    pid.reset(1)
+    for k in range(200):  # unsaturated, large integral: clamped at the limit
+        pid.update(k * 0.1, np.array([[1e-2, 0, 0, 0, 0, 0]]), w[:1])
+    assert pid.z[0, 0] == pytest.approx(0.05) and np.all(np.abs(pid.z) <= 0.05)

@@ -262,7 +262,7 @@ BREAKS: list[tuple[tuple, list, str]] = [
     (("faults",), [1, "x", {"kind": "rotor"}, [1]], "faults"),
     (("hardware",), [1, "x", [1]], "hardware"),
     (("initial",), [1, "x"], "initial"),
-    (("controller",), [{"name": "pid"}, {"name": "LQR"}, {"name": ""}, {"name": 3}, {}],
+    (("controller",), [{"name": "no-such-controller"}, {"name": "LQR"}, {"name": ""}, {"name": 3}, {}],
      "name"),
     (("controller",), [{"name": "lqr", "config": {"nosuch": 1.0}},
                        {"name": "sliding-mode", "config": {"nosuch": NAN}}], "nosuch"),
@@ -413,7 +413,7 @@ BAD_ARGV: list[tuple[list[str], str]] = [
       ((["nan", "0", "0"], "nan"), (["0", "inf", "0"], "inf"), (["0.8", "0", "0"], "0.8"),
        (["0", "-0.75", "0"], "-0.75"), (["0", "0", "3.5"], "3.5"), (["0", "x", "0"], "x"),
        (["0", "0"], "--initial"))],
-    (["run", "--controller", "pid"], "pid"),
+    (["run", "--controller", "no-such-controller"], "no-such-controller"),
     (["run", "--controller", "lqr", "--scenario", "nosuch"], "nosuch"),
     (["run", "--controller", "lqr", "--scenario", "nosuch.toml"], "nosuch.toml"),
     (["run", "--gains", "best"], "best"),
@@ -428,7 +428,7 @@ BAD_ARGV: list[tuple[list[str], str]] = [
     (["hover", "--every", "0"], "--every"),
     (["hover", "--initial", "0.9", "0", "0"], "0.9"),
     (["hover", "--initial", "0", "0", "nan"], "nan"),
-    (["tune", "pid"], "pid"),
+    (["tune", "no-such-controller"], "no-such-controller"),
     (["tune", "lqr", "--max-evaluations", "1"], "max_evaluations"),
     (["tune", "lqr", "--grid-points", "0"], "grid_points"),
     (["tune", "lqr", "--grid-points", "two"], "two"),
@@ -489,8 +489,9 @@ def test_compare_scenario_table(tmp_path):
     """compare --scenario: one row per controller with status, ITSE, effort, recovered."""
     import json
 
-    from quadrig_controllers import NAMES
+    from quadrig_controllers import names
 
+    NAMES = names()  # the registry: built-ins and entry points
     p = tmp_path / "short.toml"
     p.write_text('extends = "rotor_loss"\nduration_s = 0.3\n[[faults]]\nkind = "rotor"\n'
                  'rotor = 1\ntime_s = 0.1\nthrust_loss = 0.3\n[recovery]\nwindow_s = 0.1\n')

@@ -111,8 +111,8 @@ BAD = [
     ("b = 0.95", "kv = 2.0", "unknown key 'plant.kv'"),
     ("[initial]", "initial = 3\n[other]", "unknown key 'other'"),
     ('name = "mine"', 'name = "mine"\nmodel = "nowhere.xml"', "model = 'nowhere.xml'"),
-    ('name = "mine"', 'name = "mine"\n[controller]\nname = "pid"',
-     "controller.name = 'pid' is not one of"),
+    ('name = "mine"', 'name = "mine"\n[controller]\nname = "no-such-controller"',
+     "controller.name = 'no-such-controller': unknown controller"),
     ('name = "mine"', 'name = "mine"\n[controller]\nname = "lqr"\nconfig = { gain = 1.0 }',
      "unknown key 'controller.config.gain' for lqr"),
 ]

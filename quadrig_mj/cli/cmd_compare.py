@@ -1,16 +1,17 @@
-"""``quadrig compare``: all four controllers on ``nominal`` and ``uncertain``.
+"""quadrig compare: every registered controller on nominal and uncertain.
 
-With ``--scenario NAME`` (repeatable; ``faults`` = every fault scenario) it instead runs
-the four controllers on those scenarios -- e.g. ``realistic`` and the fault scenarios of
+With --scenario NAME (repeatable; faults = every fault scenario) it instead runs the
+controllers on those scenarios -- e.g. ``realistic`` and the fault scenarios of
 docs/hardware.md -- and prints, per controller, the exit status, ITSE, effort (and its %
 against LQR) and whether the run recovered; the runs are recorded like the report's.
 
-Without ``--scenario`` it writes the analogs of the seed's Tables 2.1 and 2.2 (markdown
-and CSV, % differences against LQR, the paper's values in quoted columns, rankings
-compared), of Figures 2.3 and 2.4 (PNG) and ``reproduction.md`` into ``./compare/`` (or
-``--out-dir DIR``; ``--docs``: into the source checkout's ``docs/``, which is how the
-committed docs are regenerated). Controllers use their tuned parameters
-(``controllers/tuned.toml``).
+Without --scenario it writes the analogs of the seed's Tables 2.1 and 2.2 (markdown
+and CSV, % differences against LQR, the paper's values in quoted columns -- empty for
+controllers the paper lacks -- rankings compared), of Figures 2.3 and 2.4 (PNG) and
+reproduction.md into ./compare/ (or --out-dir DIR; --docs: into the source checkout's
+docs/, which is how the committed docs are regenerated). Controllers use their tuned
+parameters (controllers/tuned.toml) where it has an entry, else their defaults.
+--controllers LIST picks the controllers (default: every registered one).
 """
 
 from __future__ import annotations
@@ -26,8 +27,11 @@ from quadrig_mj.errors import QuadrigError
 
 
 def register(sub: argparse._SubParsersAction) -> None:
+    from quadrig_mj.cli.names import controllers_help, scenarios_help
+
     p = sub.add_parser("compare", help="run all controllers on both scenarios, write the "
-                       "tables, figures and reproduction.md into ./compare", description=__doc__)
+                       "tables, figures and reproduction.md into ./compare", description=__doc__,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
     where = p.add_mutually_exclusive_group()
     where.add_argument("--out-dir", type=Path, default=None,
                        help="output directory (default ./compare)")
@@ -35,8 +39,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                        help="write into the source checkout's docs/ (regenerates the "
                        "committed docs/reproduction.md)")
     p.add_argument("--scenario", action="append", default=None, metavar="NAME",
-                   help="compare on this scenario instead (built-in name or .toml; "
+                   help=f"compare on this scenario instead ({scenarios_help()}; "
                    "repeatable; 'faults' = all fault scenarios); prints a table")
+    p.add_argument("--controllers", default="all", metavar="LIST",
+                   help=f"comma-separated controllers ({controllers_help()}), or 'all' "
+                   "(default: every registered one)")
     p.add_argument("--gains", choices=("tuned", "defaults"), default="tuned",
                    help="with --scenario: tuned parameters or the defaults")
     p.add_argument("--json", action="store_true",
@@ -52,7 +59,7 @@ def run(args: argparse.Namespace) -> int:
     if args.scenario is not None:
         if args.out_dir is not None or args.docs:
             raise QuadrigError("compare: --out-dir and --docs write the paper's report; they "
-                               "do not go with --scenario")
+                               "do not go with --scenario (recordings: --record-dir)")
         return run_scenarios(args, args.scenario, args.gains, args.json)
     if args.json or args.gains != "tuned":
         raise QuadrigError("compare: --json and --gains go with --scenario")
@@ -65,8 +72,11 @@ def run(args: argparse.Namespace) -> int:
     from quadrig_mj.cli.recording import check_writable_dir, recording_mapper
     check_writable_dir(out_dir, "--docs" if args.docs else "--out-dir")  # before the runs
     t0 = time.perf_counter()
+    from quadrig_mj.cli.cmd_sweep import controller_list
+
+    names = controller_list(args.controllers)
     mapper, notes = recording_mapper(args)
-    outputs = report.run_all(mapper)
+    outputs = report.run_all(mapper, names)
     t_sim = time.perf_counter() - t0
     written = report.write_report(outputs, out_dir)
     for (scenario, controller), out in outputs.items():
@@ -86,12 +96,12 @@ def run_scenarios(args: argparse.Namespace, names: list[str], gains: str,
                   as_json: bool) -> int:
     """All controllers on each scenario: status, ITSE, effort, recovered (one table each);
     every run recorded as the recording options ask (status included)."""
-    from quadrig_controllers import NAMES
-
     from quadrig_mj import api
+    from quadrig_mj.cli.cmd_sweep import controller_list
     from quadrig_mj.cli.recording import DEFAULT_DIR, RunRecording, _make_dir, _slug, metrics_for
     from quadrig_mj.sim.scenarios import FAULTS
 
+    names_c = controller_list(args.controllers)
     expanded = [n for name in names for n in (FAULTS if name == "faults" else (name,))]
     specs = [api.load_scenario(n) for n in expanded]  # every file checked before any run
     for spec in specs:
@@ -100,14 +110,14 @@ def run_scenarios(args: argparse.Namespace, names: list[str], gains: str,
     out_dir = Path(args.out) if args.out else DEFAULT_DIR / f"compare_{stamp}"
     video_dir = Path(args.video) if args.video else None
     if not args.no_record:
-        _make_dir(out_dir, "--out")
+        _make_dir(out_dir, "--record-dir")
     if video_dir is not None:
-        _make_dir(video_dir, "--video")
+        _make_dir(video_dir, "--video-dir")
     notes: list[str] = []
     out: dict[str, dict[str, dict]] = {}
     for spec in specs:
         rows = out[spec.name] = {}
-        for c in NAMES:
+        for c in names_c:
             stem = f"{_slug(spec.name)}_{_slug(c)}"
             rr = RunRecording(args, spec.name, c, metrics_for(spec),
                               out=None if args.no_record else out_dir / f"{stem}.mcap",
@@ -143,7 +153,7 @@ def run_scenarios(args: argparse.Namespace, names: list[str], gains: str,
               f"{'horizon [s]':>11}  recovered")
         for c, row in rows.items():
             print(f"  {c:<24} {row['status']:<10} {row['itse']:>17.5g} {row['effort']:>13.1f} "
-                  f"{row['effort_vs_lqr_pct']:>+7.1f}% {row['effort_about_hover']:>18.2f} "
+                  f"{_vs_lqr(row['effort_vs_lqr_pct']):>8} {row['effort_about_hover']:>18.2f} "
                   f"{row['horizon_s']:>11.3f}  {'yes' if row['recovered'] else 'no'}")
         for c, row in rows.items():
             if row["message"]:
@@ -151,3 +161,8 @@ def run_scenarios(args: argparse.Namespace, names: list[str], gains: str,
     for note in notes:
         print(note)
     return 0
+
+
+def _vs_lqr(pct: float) -> str:
+    """``+12.3%``, or ``-`` where there is no LQR run to compare with."""
+    return f"{pct:+.1f}%" if math.isfinite(pct) else "-"

@@ -16,14 +16,15 @@ from quadrig_mj.errors import QuadrigError
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    from quadrig_controllers import NAMES
+    from quadrig_mj.cli.names import controllers_help, scenarios_help
 
     p = sub.add_parser("run", help="run one controller on a scenario and print its metrics",
                        description=__doc__)
-    p.add_argument("--controller", choices=NAMES, default=None,
-                   help="controller (default: the one the scenario file names)")
+    p.add_argument("--controller", default=None, metavar="NAME",
+                   help=f"controller: {controllers_help()} (default: the one the scenario "
+                   "file names)")
     p.add_argument("--scenario", default="nominal",
-                   help="nominal, uncertain or a scenario .toml file (default nominal)")
+                   help=f"scenario: {scenarios_help()} (default nominal)")
     p.add_argument("--initial", nargs=3, type=float, metavar=("PHI", "THETA", "PSI"),
                    default=None, help="initial angles [rad] instead of the scenario's")
     p.add_argument("--duration", type=float, default=None, metavar="S",
@@ -55,10 +56,16 @@ def run(args: argparse.Namespace) -> int:
     if spec.controller is not None and name != spec.controller:
         raise QuadrigError(f"run: scenario {spec.name} is written for controller "
                            f"{spec.controller!r}, not --controller {name!r}")
+    import quadrig_controllers
+
+    from quadrig_mj.studies.tuning import gains_source
+
+    quadrig_controllers.resolve(name)  # an unknown name fails before the recording starts
     config = api.controller_config(name, spec, gains=args.gains)
+    used = gains_source(name, spec, args.gains)
     from quadrig_mj.cli.recording import RunRecording, metrics_for
     with RunRecording(args, spec.name, name, metrics_for(spec),
-                      metadata={"gains": args.gains}) as rr:
+                      metadata={"gains": args.gains, "gains_used": used}) as rr:
         out = api.run(spec, name, gains=args.gains, observers=rr.observers)
     notes = rr.finish()
     m = out.metrics
@@ -66,16 +73,18 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         obj = {"controller": name, "scenario": sc.name,
                "initial_angles_rad": list(sc.initial_angles_rad),
-               "gains": args.gains, "params": config, **m.json_dict(),
+               "gains": args.gains, "gains_used": used, "params": config, **m.json_dict(),
                "message": out.result.message, "recovered": out.result.recovered,
                "units": UNITS,
                "recording": str(rr.path) if rr.keep and rr.path else None,
                "video": str(rr.video) if rr.video else None}
         print(json.dumps(obj, allow_nan=False))
         return 0
-    print(f"controller {name} ({args.gains} gains"
+    origin = quadrig_controllers.describe(name)
+    print(f"controller {name}" + (f" ({origin})" if origin != "built-in" else ""))
+    print(f"gains: {used}"
           + (": " + ", ".join(f"{k} = {v:g}" if isinstance(v, float) else f"{k} = {v}"
-                              for k, v in config.items()) if config else "") + ")")
+                              for k, v in config.items()) if config else ""))
     print(f"scenario {sc.name}: initial (phi, theta, psi) = "
           f"({', '.join(f'{a:g}' for a in sc.initial_angles_rad)}) rad, "
           f"horizon {sc.duration_s:g} s, control period {sc.control_period_s * 1e3:g} ms")

@@ -29,14 +29,17 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("sweep", help="Monte-Carlo robustness of the controllers over random "
                        "plant perturbations", description=__doc__,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
+    from quadrig_mj.cli.names import controllers_help, scenarios_help
+
     p.add_argument("--controllers", default="all", metavar="LIST",
-                   help="comma-separated controller names, or 'all' (default)")
+                   help=f"comma-separated controllers ({controllers_help()}), or 'all' "
+                   "(default: every registered one)")
     p.add_argument("--n", type=int, default=100, help="random plants (default 100)")
     p.add_argument("--seed", type=int, default=0, help="master seed (default 0)")
     p.add_argument("--spread", type=float, default=0.1,
                    help="sigma of each log factor (default 0.1)")
     p.add_argument("--scenario", default="nominal",
-                   help="base scenario: built-in name or TOML file (default nominal)")
+                   help=f"base scenario: {scenarios_help()} (default nominal)")
     p.add_argument("--duration", type=float, default=None,
                    help="run length [s] (default: the scenario's)")
     p.add_argument("--workers", type=int, default=None,
@@ -49,18 +52,21 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def _controllers(text: str) -> list[str]:
+def controller_list(text: str, option: str = "--controllers") -> list[str]:
+    """Controller names from a comma-separated ``LIST`` (or ``all``: every registered one);
+    each is checked against the registry (``module:Class`` references are imported)."""
     import quadrig_controllers as qc
 
     if text == "all":
-        return list(qc.NAMES)
+        return list(qc.names())
     names = [n.strip() for n in text.split(",") if n.strip()]
     if not names:
-        raise QuadrigError(f"--controllers {text!r} names no controller")
+        raise QuadrigError(f"{option} {text!r} names no controller")
     for n in names:
-        if n not in qc.NAMES:
-            raise QuadrigError(f"--controllers: unknown controller '{n}' "
-                               f"(known: {', '.join(qc.NAMES)})")
+        try:
+            qc.resolve(n)
+        except QuadrigError as e:
+            raise QuadrigError(f"{option}: {e}") from None
     if len(set(names)) != len(names):
         raise QuadrigError(f"--controllers {text!r} names a controller twice")
     return names
@@ -81,7 +87,7 @@ def run(args: argparse.Namespace) -> int:
         limits.check_count("--workers", args.workers, limits.MAX_WORKERS)
     if args.duration is not None:
         limits.check_duration("--duration", args.duration)
-    names = _controllers(args.controllers)
+    names = controller_list(args.controllers)
     spec = load_scenario(args.scenario, duration_s=args.duration)
     configs = {n: controller_config(n, spec) for n in names}
     jobs = sweep.monte_carlo_jobs(names, args.n, args.seed, spec.scenario,
@@ -109,7 +115,22 @@ def run(args: argparse.Namespace) -> int:
           f"{'ITSE p95':>12s}  [rad^2 s^2]")
     for s in summary:
         print(f"{s['controller']:24s} {s['runs']:5d} {s['failures']:8d} "
-              f"{s['itse_median']:12.6g} {s['itse_p95']:12.6g}")
+              f"{_itse(s['itse_median']):>12s} {_itse(s['itse_p95']):>12s}")
     print(f"wrote {runs_csv}, {out / 'summary.csv'}, {png} ({len(table.rows)} runs, "
-          f"{steps / wall / 1e6:.3g} M physics steps/s, {wall:.1f} s wall)")
+          f"{rate(steps / wall if wall > 0 else math.inf)}, {wall:.1f} s wall)")
     return 0
+
+
+def rate(steps_per_s: float) -> str:
+    """A physics-step rate in the unit that reads best (steps/s, k steps/s, M steps/s)."""
+    if not math.isfinite(steps_per_s):
+        return "too fast to time"
+    for scale, unit in ((1e6, "M"), (1e3, "k")):
+        if steps_per_s >= scale:
+            return f"{steps_per_s / scale:.3g} {unit} physics steps/s"
+    return f"{steps_per_s:.3g} physics steps/s"
+
+
+def _itse(v: float) -> str:
+    """An ITSE for the table: the number, or "-" where no run completed its horizon."""
+    return f"{v:.6g}" if math.isfinite(v) else "-"

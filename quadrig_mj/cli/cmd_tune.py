@@ -21,11 +21,12 @@ DEFAULT_OUT = Path("tuned.toml")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    from quadrig_controllers import NAMES
+    from quadrig_mj.cli.names import controllers_help
 
     p = sub.add_parser("tune", help="tune a controller for minimum ITSE, write "
                        "./tuned.toml (or --out)", description=__doc__)
-    p.add_argument("controller", choices=NAMES + ("all",), help="controller, or all four")
+    p.add_argument("controller", metavar="CONTROLLER",
+                   help=f"controller: {controllers_help()}; or all (every registered one)")
     p.add_argument("--scenario", default=None,
                    help="tuning scenario (default nominal, the seed's)")
     p.add_argument("--max-evaluations", type=int, default=None, metavar="N",
@@ -46,7 +47,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     import dataclasses
 
-    from quadrig_controllers import NAMES
+    import quadrig_controllers
 
     from quadrig_mj.studies import tuning
     from quadrig_mj.errors import QuadrigError
@@ -66,7 +67,9 @@ def run(args: argparse.Namespace) -> int:
         path = args.out
     else:  # --check: the gains in use; writing: never into the installed package
         path = tuning.TUNED_PATH if args.check else DEFAULT_OUT
-    names = NAMES if args.controller == "all" else (args.controller,)
+    names = quadrig_controllers.names() if args.controller == "all" else (args.controller,)
+    for name in names:
+        quadrig_controllers.resolve(name)  # one line naming the known ones if unknown
     spec = load_scenario(args.scenario or tuning.TUNING_SCENARIO)
     if not args.check:  # fail before tuning, not after; tune always replaces its file
         try:
@@ -93,7 +96,13 @@ def run(args: argparse.Namespace) -> int:
                         mapper=SweepMapper())
         wall = time.perf_counter() - t0
         params = ", ".join(f"{k} = {v!r}" for k, v in r.params.items())
-        print(f"{name}: ITSE {r.itse!r} rad^2 s^2 on {r.scenario} with {params} "
+        import math
+
+        best = (f"ITSE {r.itse!r} rad^2 s^2 on {r.scenario} with {params}"
+                if math.isfinite(r.itse) else
+                f"no candidate regulated on {r.scenario} (to within "
+                f"{settings.final_error_tol_rad:g} rad by the end); kept {params}")
+        print(f"{name}: {best} "
               f"({r.evaluations} runs + {r.check_runs} check runs, stopped by {r.stopped_by}, "
               f"{wall:.1f} s wall)")
         if args.check:

@@ -18,7 +18,6 @@ from typing import Any
 
 from quadrig_mj.errors import QuadrigError
 from quadrig_mj.outputs import check_distinct, check_output
-from quadrig_mj.recording.record import Recorder
 
 #: Where recordings go when no ``--out`` is given (relative to the working directory).
 DEFAULT_DIR = Path("runs")
@@ -26,18 +25,30 @@ DEFAULT_DIR = Path("runs")
 
 def add_arguments(p: argparse.ArgumentParser, many: bool = False) -> None:
     """Add the recording and video options (``many``: directories, one file per run)."""
-    from quadrig_mj.recording.render import add_video_arguments
+    from quadrig_mj.recording.video_options import add_video_arguments
 
-    what = "DIR" if many else "PATH"
-    p.add_argument("--out", metavar=what, default=None,
-                   help=("directory for the recordings, one .mcap per run" if many else
-                         "recording file (.mcap)") + f" (default {DEFAULT_DIR}/...)")
+    # One convention on every command: -o/--out is one output file (here the recording),
+    # a directory is an --...-dir option; a command that records many runs takes
+    # --record-dir and --video-dir (the old --out / --video of compare still work, hidden).
+    if many:
+        p.add_argument("--record-dir", dest="out", metavar="DIR", default=None,
+                       help=f"directory for the recordings, one .mcap per run (default "
+                       f"{DEFAULT_DIR}/compare_TIME)")
+        p.add_argument("--out", dest="out", default=None, help=argparse.SUPPRESS)
+    else:
+        p.add_argument("-o", "--out", metavar="RUN.mcap", default=None,
+                       help=f"recording file (default {DEFAULT_DIR}/SCENARIO_CONTROLLER_TIME"
+                       ".mcap)")
     p.add_argument("--no-record", action="store_true", help="do not write a recording")
     p.add_argument("--force", action="store_true",
                    help="overwrite existing recording and video files")
-    p.add_argument("--video", metavar="DIR" if many else "OUT.mp4", default=None,
-                   help="also render an attitude video" + (" of every run into DIR"
-                                                           if many else ""))
+    if many:
+        p.add_argument("--video-dir", dest="video", metavar="DIR", default=None,
+                       help="also render an attitude video of every run into DIR")
+        p.add_argument("--video", dest="video", default=None, help=argparse.SUPPRESS)
+    else:
+        p.add_argument("--video", metavar="OUT.mp4", default=None,
+                       help="also render an attitude video")
     add_video_arguments(p)
 
 
@@ -108,6 +119,8 @@ class RunRecording:
         if not args.no_record:  # refused before the run, not after it
             check_distinct([("--out", self.path), ("--video", self.video)])
         self.keep = not args.no_record
+        from quadrig_mj.recording.record import Recorder
+
         self.recorder = None if self.path is None else Recorder(
             self.path, force=self.force or self._tmp is not None, metrics=metrics,
             metadata=metadata)
@@ -155,9 +168,9 @@ def recording_mapper(args: argparse.Namespace) -> tuple[Callable[..., Any], list
     video_dir = Path(args.video) if args.video else None
     notes: list[str] = []
     if not args.no_record:
-        _make_dir(out_dir, "--out")
+        _make_dir(out_dir, "--record-dir")
     if video_dir is not None:
-        _make_dir(video_dir, "--video")
+        _make_dir(video_dir, "--video-dir")
 
     def mapper(fn: Callable[[Any], Any], jobs: Any) -> Any:
         from quadrig_mj import api

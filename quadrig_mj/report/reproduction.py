@@ -73,11 +73,14 @@ def run_job(job: Job) -> RunOutput:
     return run(job.scenario, job.controller)
 
 
-def run_all(mapper: Mapper = map) -> dict[tuple[str, str], RunOutput]:
-    """All four controllers on both scenarios: ``{(scenario, controller): RunOutput}``."""
-    from quadrig_controllers import NAMES
+def run_all(mapper: Mapper = map,
+            names: Sequence[str] | None = None) -> dict[tuple[str, str], RunOutput]:
+    """The controllers ``names`` (default: every registered one) on both scenarios:
+    ``{(scenario, controller): RunOutput}``."""
+    import quadrig_controllers
 
-    jobs = [Job(c, t.scenario) for t in TABLES for c in NAMES]
+    names = quadrig_controllers.names() if names is None else tuple(names)
+    jobs = [Job(c, t.scenario) for t in TABLES for c in names]
     return {(j.scenario, j.controller): out for j, out in zip(jobs, mapper(run_job, jobs))}
 
 
@@ -100,27 +103,43 @@ def ranks(values: Sequence[float]) -> list[int]:
     return [1 + sum(1 for w in values if w < v) for v in values]
 
 
+def controllers_of(outputs: Mapping[tuple[str, str], RunOutput]) -> list[str]:
+    """The controllers that ran, in the order they ran."""
+    return list(dict.fromkeys(c for _, c in outputs))
+
+
+#: The paper's quoted columns of a controller the paper lacks (empty cells).
+_NO_QUOTE = {"label": None, "itse": None, "itse_pct": None, "effort": None, "effort_pct": None}
+
+
 def table_rows(outputs: Mapping[tuple[str, str], RunOutput], table: Table,
                paper: Mapping[str, Any]) -> list[dict[str, Any]]:
-    """One row per controller: quadrig's metrics, % vs LQR, ranks, the paper's quotes."""
-    from quadrig_controllers import NAMES
+    """One row per controller that ran: quadrig's metrics, % vs LQR (NaN without an LQR
+    run), ranks, the paper's quotes (None for a controller the paper lacks; the paper's
+    ranks are among the controllers it has)."""
+    names = [c for c in controllers_of(outputs) if (table.scenario, c) in outputs]
+    ours = {c: outputs[(table.scenario, c)].metrics for c in names}
+    ref = ours.get("lqr")
+    quoted = {c: q for c, q in paper[table.key].items() if isinstance(q, dict)}
+    in_paper = [c for c in names if c in quoted]
+    r_ours = ranks([ours[c].itse for c in names])
+    r_paper = dict(zip(in_paper, ranks([quoted[c]["itse"] for c in in_paper])))
+    nan = math.nan
 
-    ours = {c: outputs[(table.scenario, c)].metrics for c in NAMES}
-    ref = ours["lqr"]
-    quoted = paper[table.key]
-    r_ours = ranks([ours[c].itse for c in NAMES])
-    r_paper = ranks([quoted[c]["itse"] for c in NAMES])
+    def vs(v: float, key: str) -> float:
+        return pct(v, getattr(ref, key)) if ref is not None else nan
+
     rows = []
-    for i, c in enumerate(NAMES):
-        m, q = ours[c], quoted[c]
+    for i, c in enumerate(names):
+        m, q = ours[c], quoted.get(c, _NO_QUOTE)
         rows.append({
             "controller": c,
             "itse_rad2_s2": m.itse,
-            "itse_pct_vs_lqr": pct(m.itse, ref.itse),
+            "itse_pct_vs_lqr": vs(m.itse, "itse"),
             "effort_rad": m.effort,
-            "effort_pct_vs_lqr": pct(m.effort, ref.effort),
+            "effort_pct_vs_lqr": vs(m.effort, "effort"),
             "effort_about_hover_rad": m.effort_about_hover,
-            "effort_about_hover_pct_vs_lqr": pct(m.effort_about_hover, ref.effort_about_hover),
+            "effort_about_hover_pct_vs_lqr": vs(m.effort_about_hover, "effort_about_hover"),
             "rank_itse": r_ours[i],
             "settling_time_s": m.settling_time_s,
             "overshoot_pct": m.overshoot_pct,
@@ -133,7 +152,7 @@ def table_rows(outputs: Mapping[tuple[str, str], RunOutput], table: Table,
             "paper_itse_pct_quoted": q["itse_pct"],
             "paper_effort_quoted": q["effort"],
             "paper_effort_pct_quoted": q["effort_pct"],
-            "paper_rank_itse": r_paper[i],
+            "paper_rank_itse": r_paper.get(c),
         })
     return rows
 
@@ -151,7 +170,10 @@ def _fmt(v: Any, digits: int = CSV_DIGITS) -> str:
 
 
 def quoted(key: str, v: Any) -> str:
-    """A paper value printed as the seed prints it (4 decimals for ITSE, 1 for the rest)."""
+    """A paper value printed as the seed prints it (4 decimals for ITSE, 1 for the rest);
+    an empty cell for a controller the paper lacks."""
+    if v is None:
+        return ""
     if key.endswith("_pct_quoted"):
         return _pct_md(v)
     if key == "paper_itse_quoted":
@@ -171,7 +193,10 @@ def csv_text(rows: Sequence[Mapping[str, Any]]) -> str:
 
 
 def _pct_md(v: float, decimals: int = 1) -> str:
-    """% difference as the seed prints it: 0 for the reference, else signed, 1 decimal."""
+    """% difference as the seed prints it: 0 for the reference, else signed, 1 decimal
+    (``-`` where there is nothing to compare with)."""
+    if isinstance(v, float) and math.isnan(v):
+        return "-"
     return "0" if v == 0 else f"{v:+.{decimals}f}"
 
 
@@ -207,7 +232,8 @@ def markdown_details(rows: Sequence[Mapping[str, Any]]) -> str:
 
 
 def ranking_line(rows: Sequence[Mapping[str, Any]], key: str) -> str:
-    order = sorted(rows, key=lambda r: (r[key], r["controller"]))
+    """Controllers best first by ``key`` (rows where it is None are left out)."""
+    order = sorted((r for r in rows if r[key] is not None), key=lambda r: (r[key], r["controller"]))
     return " < ".join(r["controller"] for r in order)
 
 
@@ -220,10 +246,9 @@ def plot_responses(outputs: Mapping[tuple[str, str], RunOutput], table: Table,
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from quadrig_controllers import NAMES
-
     from quadrig_mj.sim.scenarios import controllers_model, load_scenario
 
+    NAMES = [c for c in controllers_of(outputs) if (table.scenario, c) in outputs]
     spec = load_scenario(table.scenario)
     w_ss = controllers_model(spec.scenario).omega_hover
     fig, axes = plt.subplots(4, 1, figsize=(8, 9), sharex=True)
@@ -275,17 +300,20 @@ def _scenario_lines(name: str) -> list[str]:
 
 def at_bound(controller: str, key: str, value: float) -> bool:
     """Whether a tuned value sits at an end of the controller's ``tunable`` range."""
-    from quadrig_controllers import CLASSES
+    import quadrig_controllers
 
     from quadrig_mj.studies.tuning import SearchSettings, round_sig
 
-    lo, hi, _ = CLASSES[controller].tunable[key]
+    tunable = getattr(quadrig_controllers.resolve(controller), "tunable", {})
+    if key not in tunable:
+        return False
+    lo, hi, _ = tunable[key]
     digits = SearchSettings().significant_digits
     return value in (round_sig(lo, digits), round_sig(hi, digits))
 
 
-def _tuned_lines() -> list[str]:
-    from quadrig_controllers import CLASSES, NAMES
+def _tuned_lines(NAMES: Sequence[str]) -> list[str]:
+    import quadrig_controllers
 
     from quadrig_mj.studies.tuning import TUNED_PATH, read_tuned_raw
 
@@ -301,18 +329,24 @@ def _tuned_lines() -> list[str]:
         params = ", ".join(f"{k} = {v:.4g}" + ("†" if at_bound(c, k, v) else "")
                            for k, v in e["params"].items())
         ranges = ", ".join(f"{k} ∈ [{lo:g}, {hi:g}] ({scale})"
-                           for k, (lo, hi, scale) in CLASSES[c].tunable.items())
+                           for k, (lo, hi, scale) in
+                           getattr(quadrig_controllers.resolve(c), "tunable", {}).items())
         lines.append(f"| {c} | {params} | {ranges} | {e['itse']:.5g} ({e['scenario']}) "
                      f"| {e['evaluations']} |")
     return lines
 
 
 def ranking_comparison(rows: Sequence[Mapping[str, Any]]) -> str:
+    """quadrig's ITSE order against the paper's, compared over the controllers both have."""
+    both = [r for r in rows if r["paper_itse_quoted"] is not None]
     ours = ranking_line(rows, "itse_rad2_s2")
-    paper = ranking_line(rows, "paper_itse_quoted")
-    verdict = "the same order" if ours == paper else "**a different order**"
-    return (f"ITSE ranking, best first: quadrig {ours.replace(' < ', ', ')}; paper (quoted) "
-            f"{paper.replace(' < ', ', ')}: {verdict}.")
+    ours_both = ranking_line(both, "itse_rad2_s2")
+    paper = ranking_line(both, "paper_itse_quoted")
+    verdict = "the same order" if ours_both == paper else "**a different order**"
+    extra = (f" (of the paper's {len(both)}: {ours_both.replace(' < ', ', ')})"
+             if len(both) < len(rows) else "")
+    return (f"ITSE ranking, best first: quadrig {ours.replace(' < ', ', ')}{extra}; paper "
+            f"(quoted) {paper.replace(' < ', ', ')}: {verdict}.")
 
 
 def write_report(outputs: Mapping[tuple[str, str], RunOutput], out_dir: Path) -> list[Path]:
@@ -365,7 +399,7 @@ def write_report(outputs: Mapping[tuple[str, str], RunOutput], out_dir: Path) ->
            f"{SETTLE_TOL_RAD:g} rad by the end of the run, from the seed's state and, "
            "before it can become the best, also from the corners of the tilt range "
            f"(φ, θ, ψ) = {', '.join(str(c) for c in CORNERS)} rad.", ""]
-    md += _tuned_lines()
+    md += _tuned_lines(controllers_of(outputs))
     for t in TABLES:
         rows = rows_by_table[t.key]
         cap = paper[t.key]["caption"]
@@ -392,21 +426,24 @@ def _pcts(rows: Sequence[Mapping[str, Any]], key: str, names: Sequence[str]) -> 
 def discussion(outputs: Mapping[tuple[str, str], RunOutput],
                rows_by_table: Mapping[str, list[dict[str, Any]]]) -> list[str]:
     """Where and why quadrig's reproduction differs from the paper (data-driven parts)."""
-    from quadrig_controllers import NAMES
-
     from quadrig_mj.sim.metrics import itse as _itse
     from quadrig_mj.sim.scenarios import controllers_model, load_scenario
     from quadrig_mj.studies.tuning import TUNED_PATH, read_tuned_raw
 
+    NAMES = controllers_of(outputs)
     nom, unc = (rows_by_table[t.key] for t in TABLES)
     by_n = {r["controller"]: r for r in nom}
+    # The paragraphs about particular controllers are written for those the paper has;
+    # each is left out when its controller did not run.
+    has = set(by_n).__contains__
     raw = read_tuned_raw(TUNED_PATH) if TUNED_PATH.exists() else {}
     model = controllers_model(load_scenario("nominal").scenario)
     out: list[str] = []
     # Rankings.
     for t in TABLES:
-        rows = rows_by_table[t.key]
-        same = [r["controller"] for r in rows if r["rank_itse"] == r["paper_rank_itse"]]
+        rows = [r for r in rows_by_table[t.key] if r["paper_itse_quoted"] is not None]
+        sub = dict(zip([r["controller"] for r in rows], ranks([r["itse_rad2_s2"] for r in rows])))
+        same = [r["controller"] for r in rows if sub[r["controller"]] == r["paper_rank_itse"]]
         ours = ranking_line(rows, "itse_rad2_s2").replace(" < ", ", ")
         paper = ranking_line(rows, "paper_itse_quoted").replace(" < ", ", ")
         verdict = ("the same as the paper's" if ours == paper else
@@ -416,8 +453,11 @@ def discussion(outputs: Mapping[tuple[str, str], RunOutput],
         out.append(f"- **Ranking, {t.title} ({t.scenario})**: quadrig's ITSE order ({ours}) "
                    f"is {verdict}, whose order is {paper}.")
     # Magnitudes.
-    ratios = [r["paper_itse_quoted"] / r["itse_rad2_s2"] for rows in (nom, unc) for r in rows]
-    settle = [r["settling_time_s"] for rows in (nom, unc) for r in rows]
+    quotedrows = [r for rows in (nom, unc) for r in rows if r["paper_itse_quoted"] is not None]
+    ratios = [r["paper_itse_quoted"] / r["itse_rad2_s2"] for r in quotedrows] or [math.nan]
+    settle = [r["settling_time_s"] for r in quotedrows] or [math.nan]
+    nom_p = [r for r in nom if r["paper_itse_quoted"] is not None]
+    rank_p = dict(zip([r["controller"] for r in nom_p], ranks([r["itse_rad2_s2"] for r in nom_p])))
     out.append(
         "- **Magnitudes are not comparable, only orders and % differences.** The seed gives "
         "no units, no horizon and no parameter values. quadrig's ITSE is in rad² s² over "
@@ -438,12 +478,15 @@ def discussion(outputs: Mapping[tuple[str, str], RunOutput],
     tau_r = model.Jp / (2.0 * model.d * model.omega_hover)
     fl = raw.get("feedback-linearization", {}).get("params", {})
     def place(c: str) -> str:
+        if c not in rank_p:
+            return ""
         r = by_n[c]
-        return (f"ranks {r['rank_itse']} of 4 on `nominal` here, {r['paper_rank_itse']} "
+        return (f"ranks {rank_p[c]} of {len(nom_p)} on `nominal` here, {r['paper_rank_itse']} "
                 "in the paper's Table 2.1")
 
     lqr_yaw = raw.get("lqr", {}).get("params", {}).get("q_yaw_rate")
-    out.append(
+    if has("feedback-linearization") and "feedback-linearization" in rank_p:
+        out.append(
         f"- **Feedback linearization {place('feedback-linearization')}.** Besides its "
         "direction-keeping allocation at the limits, it profits from a yaw effect the seed's "
         "model lacks: a yaw torque is made by speeding up rotors 2, 4 against 1, 3, and the "
@@ -460,7 +503,8 @@ def discussion(outputs: Mapping[tuple[str, str], RunOutput],
            "that extra damping" if lqr_yaw is not None and at_bound("lqr", "q_yaw_rate", lqr_yaw)
            else "") + ".")
     # Gain scheduling vs LQR.
-    gs = [rows[1]["itse_pct_vs_lqr"] for rows in (nom, unc)]
+    gs = [next((r["itse_pct_vs_lqr"] for r in rows if r["controller"] == "gain-scheduled"),
+               math.nan) for rows in (nom, unc)]
     gs_entry = raw.get("gain-scheduled", {})
     start = gs_entry.get("search", {}).get("start_from", "")
     text = (f"- **Gain scheduling {place('gain-scheduled')}**: {_pct_md(gs[0])} % ITSE "
@@ -479,31 +523,33 @@ def discussion(outputs: Mapping[tuple[str, str], RunOutput],
                  "runs) is small because at these weights the warm-started Newton steps "
                  "often miss their tolerance and fall back to a full Riccati solve, which "
                  "makes its runs many times as expensive as an LQR run.")
-    out.append(text)
-    # Sliding mode: chattering at the control rate.
-    others = [r["effort_about_hover_rad"] for r in nom if r["controller"] != "sliding-mode"]
-    sm = by_n["sliding-mode"]
-    sm_end = outputs[("nominal", "sliding-mode")].angles[-1]
-    sm_axis = ("φ", "θ", "ψ")[int(np.argmax(np.abs(sm_end)))]
-    smp = raw.get("sliding-mode", {}).get("params", {})
-    park = ""
-    if {"k_psi", "alpha_psi"} <= set(smp):
-        band = tau_r * smp["k_psi"] / (model.Iz * smp["alpha_psi"])
-        park = (": each flip of sign(s₃) changes the yaw torque by 2·K_ψ, and the spin-up "
-                "reaction of that change kicks ψ̇, so the flips can lock into a period-2 "
-                f"cycle with ψ parked anywhere in |ψ| < c·K_ψ/(Iz·α_ψ) = {band:.2g} rad "
-                "(`docs/controllers.md`)")
-    out.append(
-        f"- **Sliding mode {place('sliding-mode')}, and it chatters.** Without a boundary "
-        "layer (the paper's runs) its switching term K·sign(s) flips every control period "
-        "(1 ms): its effort about hover is "
-        f"{sm['effort_about_hover_rad'] / max(others):.0f}× the largest of the others', and "
-        f"its final error, {sm['max_final_error_rad']:.2g} rad in {sm_axis}, is what the "
-        "chattering leaves" + park + ". A larger K reaches the surfaces sooner but chatters more and, "
-        "through the tilt-first allocation, takes rotor range from yaw; the tuner stops at "
-        "moderate K, where yaw still regulates from the tilt corners (the regulation "
-        "checks of the tuning reject gains whose yaw drifts away there). A continuous-time simulation, as Simulink "
-        "may have run, slides ideally and does not pay this price.")
+    if has("gain-scheduled") and "gain-scheduled" in rank_p:
+        out.append(text)
+    if has("sliding-mode") and "sliding-mode" in rank_p:
+        # Sliding mode: chattering at the control rate.
+        others = [r["effort_about_hover_rad"] for r in nom if r["controller"] != "sliding-mode"]
+        sm = by_n["sliding-mode"]
+        sm_end = outputs[("nominal", "sliding-mode")].angles[-1]
+        sm_axis = ("φ", "θ", "ψ")[int(np.argmax(np.abs(sm_end)))]
+        smp = raw.get("sliding-mode", {}).get("params", {})
+        park = ""
+        if {"k_psi", "alpha_psi"} <= set(smp):
+            band = tau_r * smp["k_psi"] / (model.Iz * smp["alpha_psi"])
+            park = (": each flip of sign(s₃) changes the yaw torque by 2·K_ψ, and the spin-up "
+                    "reaction of that change kicks ψ̇, so the flips can lock into a period-2 "
+                    f"cycle with ψ parked anywhere in |ψ| < c·K_ψ/(Iz·α_ψ) = {band:.2g} rad "
+                    "(`docs/controllers.md`)")
+        out.append(
+            f"- **Sliding mode {place('sliding-mode')}, and it chatters.** Without a boundary "
+            "layer (the paper's runs) its switching term K·sign(s) flips every control period "
+            "(1 ms): its effort about hover is "
+            f"{sm['effort_about_hover_rad'] / max(others):.0f}× the largest of the others', and "
+            f"its final error, {sm['max_final_error_rad']:.2g} rad in {sm_axis}, is what the "
+            "chattering leaves" + park + ". A larger K reaches the surfaces sooner but chatters more and, "
+            "through the tilt-first allocation, takes rotor range from yaw; the tuner stops at "
+            "moderate K, where yaw still regulates from the tilt corners (the regulation "
+            "checks of the tuning reject gains whose yaw drifts away there). A continuous-time simulation, as Simulink "
+            "may have run, slides ideally and does not pay this price.")
     # Model mismatch.
     out.append(
         "- **The plant is not the controllers' model, even on `nominal`.** The seed "
@@ -534,8 +580,11 @@ def discussion(outputs: Mapping[tuple[str, str], RunOutput],
         "opposite rotors by opposite amounts, so ΣΩ stays 4·Ω_ss except while clipped, "
         "whereas feedback linearization and sliding mode hold ΣF = Σ bΩ² = m g, which (√ "
         "being concave) lowers ΣΩ whenever the thrusts differ, most for the chattering "
-        "sliding mode. Effort vs LQR on `nominal`: " + _pcts(nom, "effort_pct_vs_lqr", NAMES[1:])
-        + ". The effort *about hover* column is the attitude-control effort proper.")
+        "sliding mode. "
+        + ("Effort vs LQR on `nominal`: "
+           + _pcts(nom, "effort_pct_vs_lqr", [c for c in NAMES if c != "lqr"]) + ". "
+           if has("lqr") else "")
+        + "The effort *about hover* column is the attitude-control effort proper.")
     # Horizon.
     late = {}
     for (sc, c), o in outputs.items():
@@ -543,7 +592,7 @@ def discussion(outputs: Mapping[tuple[str, str], RunOutput],
         late[(sc, c)] = _itse(o.t[k:], o.angles[k:]) / o.metrics.itse
     horizon = max(o.metrics.horizon_s for o in outputs.values())
     worst_late = max(late, key=lambda k: late[k])
-    rest = max(v for k, v in late.items() if k[1] != worst_late[1])
+    rest = max((v for k, v in late.items() if k[1] != worst_late[1]), default=0.0)
     out.append(
         f"- **Horizon.** The seed gives none; quadrig uses {horizon:g} s. The second half "
         f"of the horizon adds at most {100 * rest:.2g} % to the ITSE of every run except "

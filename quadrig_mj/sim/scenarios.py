@@ -347,10 +347,11 @@ def _vector(t: Mapping[str, Any], key: str, where: str, prefix: str, *, required
 def _check_controller(name: str, config: Mapping[str, Any], where: str) -> None:
     import quadrig_controllers as qc
 
-    if name not in qc.NAMES:
-        raise QuadrigError(f"{where}: controller.name = {name!r} is not one of "
-                           f"{', '.join(qc.NAMES)}")
-    known = qc.CLASSES[name].defaults
+    try:
+        cls = qc.resolve(name)
+    except QuadrigError as e:
+        raise QuadrigError(f"{where}: controller.name = {name!r}: {e}") from None
+    known = getattr(cls, "defaults", {})
     for k, v in config.items():
         if k not in known:
             raise QuadrigError(f"{where}: unknown key 'controller.config.{k}' for {name} "

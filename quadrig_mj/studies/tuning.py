@@ -188,11 +188,28 @@ def controller_config(name: str, spec: ScenarioSpec | None = None,
     return out
 
 
+def gains_source(name: str, spec: ScenarioSpec | None = None, gains: str = "tuned",
+                 path: Path | None = None) -> str:
+    """Which gain set a run of ``name`` actually uses, in words: ``tuned
+    (controllers/tuned.toml)``, ``defaults (no tuned entry for NAME)`` or ``defaults``,
+    plus ``+ the scenario's [controller.config]`` when the scenario file sets some."""
+    path = TUNED_PATH if path is None else path
+    if gains == "tuned" and tuned_params(name, path):
+        where = "controllers/tuned.toml" if path == TUNED_PATH else str(path)
+        text = f"tuned ({where})"
+    elif gains == "tuned":
+        text = f"defaults (no tuned entry for {name})"
+    else:
+        text = "defaults"
+    if spec is not None and spec.controller == name and spec.controller_config:
+        text += " + the scenario's [controller.config]"
+    return text
+
+
 def make_controller(name: str, spec: ScenarioSpec | None = None,
                     config: Mapping[str, Any] | None = None, gains: str = "tuned"):
     """A controller built on the controllers' (nominal) model of ``spec``'s rig."""
-    if name not in qc.NAMES:
-        raise QuadrigError(f"controller {name!r} is not one of {', '.join(qc.NAMES)}")
+    qc.resolve(name)  # one line naming the known controllers if there is none
     spec = spec if spec is not None else load_scenario("nominal")
     return qc.make(name, controllers_model(spec.scenario),
                    controller_config(name, spec, config, gains))
@@ -258,7 +275,7 @@ def tune(controller: str, spec: ScenarioSpec | None = None,
     Parameters
     ----------
     controller:
-        A name in ``quadrig_controllers.NAMES``.
+        A registered name (``quadrig_controllers.names()``) or ``module:Class``.
     spec:
         Tuning scenario; default the built-in ``nominal``.
     settings:
@@ -271,11 +288,14 @@ def tune(controller: str, spec: ScenarioSpec | None = None,
     tuned_path:
         Tuned-gains file that ``settings.start_from`` is read from.
     """
-    if controller not in qc.NAMES:
-        raise QuadrigError(f"tune: controller {controller!r} is not one of {', '.join(qc.NAMES)}")
+    cls = qc.resolve(controller)
+    tunable = getattr(cls, "tunable", None)
+    if not isinstance(tunable, Mapping) or not tunable:
+        raise QuadrigError(f"tune: controller {controller!r} has no tunable ranges (a class "
+                           "attribute tunable = {key: (low, high, 'log' or 'linear')}; see "
+                           "docs/adding-a-controller.md)")
     spec = spec if spec is not None else load_scenario(TUNING_SCENARIO)
-    cls = qc.CLASSES[controller]
-    space = _Space(cls.tunable, settings.significant_digits, controller)
+    space = _Space(tunable, settings.significant_digits, controller)
     dim = len(space.keys)
     Key = tuple[tuple[str, float], ...]
     cache: dict[Key, Evaluation] = {}
