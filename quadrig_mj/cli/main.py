@@ -24,6 +24,8 @@ COMMAND_MODULES = (
     "quadrig_mj.cli.cmd_recover",
     "quadrig_mj.cli.cmd_render",
     "quadrig_mj.cli.cmd_sweep",
+    "quadrig_mj.cli.cmd_plot",
+    "quadrig_mj.cli.cmd_export",
 )
 
 
@@ -45,6 +47,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub.required = True
     for name in COMMAND_MODULES:
         importlib.import_module(name).register(sub)
+    from quadrig_mj.cli.names import strip_markup
+    strip_markup(parser)  # the subcommands' docstrings are Sphinx text
     return parser
 
 
