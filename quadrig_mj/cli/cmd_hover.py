@@ -10,11 +10,8 @@ from __future__ import annotations
 import argparse
 import math
 
-import numpy as np
 
 from quadrig_mj.errors import QuadrigError
-from quadrig_mj.plant.model import load_rig
-from quadrig_mj.plant.rotor import RotorDrive
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -29,6 +26,10 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    import numpy as np
+    from quadrig_mj.plant.model import load_rig
+    from quadrig_mj.plant.rotor import RotorDrive
+
     for name, v in (("--duration", args.duration), ("--every", args.every)):
         if not (math.isfinite(v) and v > 0):
             raise QuadrigError(f"{name} {v!r} must be a finite number > 0")

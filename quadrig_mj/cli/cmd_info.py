@@ -8,7 +8,6 @@ from __future__ import annotations
 import argparse
 import json
 
-from quadrig_mj.recording.reader import inspect_recording
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -29,6 +28,8 @@ def _fmt(v: object) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    from quadrig_mj.recording.reader import inspect_recording
+
     s = inspect_recording(args.file)
     r, res = s.run, s.result or {}
     if args.json:

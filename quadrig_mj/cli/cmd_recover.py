@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import argparse
 from quadrig_mj.errors import QuadrigError
-from quadrig_mj.recording.reader import RecoveryReport, recover
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -23,6 +22,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from quadrig_mj.recording.reader import RecoveryReport, recover
+
     def accept(rep: RecoveryReport) -> None:  # before the output replaces anything
         if rep.last_state_t_s is None:
             raise QuadrigError(f"nothing recoverable in {args.file}: no complete chunk with "

@@ -9,10 +9,7 @@ from __future__ import annotations
 
 import argparse
 
-from quadrig_mj.outputs import check_distinct, check_output
-from quadrig_mj.recording.reader import load_recording
-from quadrig_mj.recording.render import (add_video_arguments, check_can_render, video_options,
-                                         write_video)
+from quadrig_mj.recording.video_options import add_video_arguments
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -26,6 +23,10 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from quadrig_mj.outputs import check_distinct, check_output
+    from quadrig_mj.recording.reader import load_recording
+    from quadrig_mj.recording.render import check_can_render, video_options, write_video
+
     opts = video_options(args)
     check_can_render()
     check_output(args.out, args.force)
