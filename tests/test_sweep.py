@@ -286,7 +286,7 @@ def test_cli_sweep_writes_table_summary_and_plot(tmp_path, capsys):
 
 @pytest.mark.parametrize("argv, message", [
     (["--n", "0"], "--n 0"), (["--workers", "0"], "--workers 0"),
-    (["--spread", "nan"], "--spread nan"), (["--controllers", "pid"], "unknown controller 'pid'"),
+    (["--spread", "nan"], "--spread nan"), (["--controllers", "no-such-ctl"], "unknown controller 'no-such-ctl'"),
     (["--duration", "-1"], "--duration -1"), (["--scheduler", "localhost"], "tcp://HOST:PORT"),
 ])
 def test_cli_sweep_bad_input(argv, message, capsys, tmp_path):
