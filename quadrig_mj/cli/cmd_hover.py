@@ -10,13 +10,7 @@ from __future__ import annotations
 import argparse
 import math
 
-import numpy as np
-
-from quadrig_controllers.base import BatchCommand, Controller
 from quadrig_mj.errors import QuadrigError
-from quadrig_mj.plant.analytic import LumpedParams
-from quadrig_mj.sim.loop import simulate
-from quadrig_mj.sim.scenario import Scenario
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -30,26 +24,36 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-class _Hover(Controller):
-    """Open loop: every rotor at the hover speed of the controllers' model."""
-
-    name = "hover"
-
-    def update(self, t: float, x: np.ndarray, omega: np.ndarray) -> BatchCommand:
-        n = len(x)
-        return BatchCommand(np.full((n, 4), self.model.omega_hover), np.zeros(n, dtype=bool))
-
-
 def run(args: argparse.Namespace) -> int:
-    for name, v in (("--duration", args.duration), ("--every", args.every)):
-        if not (math.isfinite(v) and v > 0):
-            raise QuadrigError(f"{name} {v!r} must be a finite number > 0")
+    # heavy imports here, not at module level: `quadrig --help` stays fast
+    import numpy as np
+
+    from quadrig_controllers.base import BatchCommand, Controller
+    from quadrig_mj.limits import check_duration
+    from quadrig_mj.plant.analytic import LumpedParams
+    from quadrig_mj.sim.loop import simulate
+    from quadrig_mj.sim.scenario import Scenario
+
+    class Hover(Controller):
+        """Open loop: every rotor at the hover speed of the controllers' model."""
+
+        name = "hover"
+
+        def update(self, t: float, x: np.ndarray, omega: np.ndarray) -> BatchCommand:
+            n = len(x)
+            return BatchCommand(np.full((n, 4), self.model.omega_hover),
+                                np.zeros(n, dtype=bool))
+
+    check_duration("--duration", args.duration)
+    if not (math.isfinite(args.every) and args.every > 0):
+        raise QuadrigError(f"--every {args.every!r} must be a finite number > 0")
+    if not all(math.isfinite(a) for a in args.initial):
+        raise QuadrigError(f"--initial {list(args.initial)!r} needs three finite angles")
     sc = Scenario(name="hover", initial_angles_rad=tuple(args.initial),
                   duration_s=args.duration, model_path=args.model, stops="hold")
     rig = sc.build_rig()
-    result = simulate(sc, _Hover(LumpedParams.from_rig(rig.params)), rig=rig, keep="metrics")
-    dt = sc.control_period_s
-    every = max(1, round(args.every / dt))
+    result = simulate(sc, Hover(LumpedParams.from_rig(rig.params)), rig=rig, keep="metrics")
+    every = max(1, round(args.every / sc.control_period_s))
     print(f"rig {rig.path.name}: hover Omega_ss = {rig.params.omega_hover:.4f} rad/s, "
           f"timestep {rig.model.opt.timestep * 1e3:g} ms")
     print(f"{'t [s]':>8} {'phi [rad]':>12} {'theta [rad]':>12} {'psi [rad]':>12}")
