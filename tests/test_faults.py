@@ -265,4 +265,5 @@ def test_recorded_thrust_follows_a_rotor_fault(lumped, rig, tmp_path):
     r = load_recording(path)
     scale = np.where(np.arange(len(res.t))[:, None] >= 20, [1, 1, 0.75, 1], 1.0)
     b = rig.model.actuator_gear[rig.aero, 2]
-    np.testing.assert_array_equal(r.thrust_n, b * scale * res.omega ** 2)
+    # the force MuJoCo applies: the aero gear b times its ctrl, scale * Omega^2
+    np.testing.assert_array_equal(r.thrust_n, b * (res.omega ** 2 * scale))
