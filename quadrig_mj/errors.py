@@ -12,3 +12,16 @@ class QuadrigError(Exception):
 
     def __init__(self, message: str) -> None:
         super().__init__(" ".join(str(message).split()))
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM (or SIGHUP) received: handled like Ctrl-C (pools stopped, recordings
+    finalized, temporary files removed), reported as ``quadrig: terminated``.
+
+    A subclass of :class:`KeyboardInterrupt` so that every cleanup path written for
+    SIGINT runs for SIGTERM too.
+    """
+
+    def __init__(self, signum: int = 15) -> None:
+        super().__init__(signum)
+        self.signum = signum

@@ -8,11 +8,14 @@ Every subcommand module exposes ``register(subparsers)`` which adds its parser a
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
+import signal
 import sys
-from collections.abc import Sequence
+import threading
+from collections.abc import Iterator, Sequence
 
-from quadrig_mj.errors import QuadrigError
+from quadrig_mj.errors import QuadrigError, Terminated
 
 #: Subcommand modules, in the order ``quadrig --help`` lists them.
 COMMAND_MODULES = (
@@ -48,13 +51,48 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+#: Signals that end a command the way Ctrl-C does (cleanup, then exit 128 + signal).
+TERMINATING_SIGNALS = ("SIGTERM", "SIGHUP")
+
+
+def _raise_terminated(signum: int, frame: object) -> None:
+    raise Terminated(signum)
+
+
+@contextlib.contextmanager
+def terminate_as_interrupt() -> Iterator[None]:
+    """While inside, SIGTERM and SIGHUP raise :class:`Terminated` (a KeyboardInterrupt)
+    in the main thread, so pools, recordings and temporary files are cleaned up as on
+    SIGINT; the previous handlers are restored afterwards. A signal the caller ignores
+    (``nohup``) stays ignored."""
+    old: dict[int, object] = {}
+    if threading.current_thread() is threading.main_thread():
+        for name in TERMINATING_SIGNALS:
+            sig = getattr(signal, name, None)
+            if sig is None:
+                continue
+            prev = signal.getsignal(sig)
+            if prev is signal.SIG_IGN:
+                continue
+            old[sig] = signal.signal(sig, _raise_terminated)
+    try:
+        yield
+    finally:
+        for sig, prev in old.items():
+            signal.signal(sig, prev)  # type: ignore[arg-type]
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     try:
-        args = build_parser().parse_args(argv)
-        return int(args.func(args) or 0)
+        with terminate_as_interrupt():
+            args = build_parser().parse_args(argv)
+            return int(args.func(args) or 0)
     except QuadrigError as e:
         print(f"quadrig: {e}", file=sys.stderr)
         return 2
+    except Terminated as e:
+        print("quadrig: terminated", file=sys.stderr)
+        return 128 + e.signum
     except KeyboardInterrupt:
         print("quadrig: interrupted", file=sys.stderr)
         return 130

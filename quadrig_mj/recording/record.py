@@ -551,8 +551,14 @@ class Recorder:
             self._out.discard(keep_direct=True)
             return
         status = INTERRUPTED
-        msg = "interrupted (SIGINT)" if exc_type is KeyboardInterrupt else (
-            f"stopped by {exc_type.__name__}: {exc}" if exc_type else "stopped before the end")
+        signum = getattr(exc, "signum", None) if isinstance(exc, KeyboardInterrupt) else None
+        if signum:  # quadrig_mj.errors.Terminated: SIGTERM or SIGHUP
+            msg = f"interrupted ({signal.Signals(signum).name})"
+        elif isinstance(exc, KeyboardInterrupt):
+            msg = "interrupted (SIGINT)"
+        else:
+            msg = (f"stopped by {exc_type.__name__}: {exc}" if exc_type
+                   else "stopped before the end")
         with _no_sigint():
             n = self._k + 1
             try:
@@ -651,13 +657,18 @@ class Recorder:
 
 
 class _no_sigint:
-    """Ignore SIGINT while the file is being finished (main thread only)."""
+    """Ignore SIGINT, SIGTERM and SIGHUP while the file is being finished (main thread
+    only), so a second signal cannot interrupt the finalization."""
+
+    SIGNALS = tuple(getattr(signal, n) for n in ("SIGINT", "SIGTERM", "SIGHUP")
+                    if hasattr(signal, n))
 
     def __enter__(self) -> None:
-        self._old = None
+        self._old: dict[int, Any] = {}
         if threading.current_thread() is threading.main_thread():
-            self._old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+            for sig in self.SIGNALS:
+                self._old[sig] = signal.signal(sig, signal.SIG_IGN)
 
     def __exit__(self, *exc: Any) -> None:
-        if self._old is not None:
-            signal.signal(signal.SIGINT, self._old)
+        for sig, old in self._old.items():
+            signal.signal(sig, old)

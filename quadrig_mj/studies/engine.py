@@ -310,6 +310,76 @@ def _progress(total: int, enabled: bool) -> Callable[[int | None], None]:
 
 _POOL: dict[int, Any] = {}
 
+#: How often a worker process checks that the process that started it is alive [s].
+PARENT_POLL_S = 0.2
+
+
+def _proc_stat(pid: int) -> tuple[str, int] | None:
+    """(state, start time in clock ticks) of ``pid`` from ``/proc``; None if gone or
+    unknown (not Linux)."""
+    try:
+        with open(f"/proc/{pid}/stat", "rb") as f:
+            fields = f.read().rsplit(b")", 1)[1].split()
+        return fields[0].decode(), int(fields[19])
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+def _alive(pid: int, start: int | None) -> bool:
+    """Process ``pid`` (started at ``start``, to tell a reused pid) runs, not a zombie."""
+    if start is not None:
+        st = _proc_stat(pid)
+        return st is not None and st[1] == start and st[0] not in ("Z", "X")
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except OSError:
+        return True
+    return True
+
+
+def _die_with_parent() -> None:
+    """Linux: the kernel kills this process when its parent (the forkserver) ends."""
+    if not sys.platform.startswith("linux"):
+        return
+    try:
+        import ctypes
+        import signal
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, int(signal.SIGKILL), 0, 0, 0)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):  # pragma: no cover - no prctl
+        pass
+
+
+def _watch_parent(main_pid: int, main_start: int | None) -> None:
+    """Worker initializer: end this worker as soon as the sweep's process is gone.
+
+    Even a SIGKILL of ``quadrig sweep`` leaves no worker behind: the kernel kills the
+    worker when its parent (the forkserver, which itself exits when the sweep's process
+    closes its pipe) ends, and a daemon thread polls the sweep's process every
+    :data:`PARENT_POLL_S` (pid and start time, so a reused pid does not count) in case.
+    """
+    ppid = os.getppid()
+    _die_with_parent()
+
+    def orphaned() -> bool:
+        return os.getppid() != ppid or not _alive(main_pid, main_start)
+
+    if orphaned():
+        os._exit(1)
+
+    def watch() -> None:
+        import time
+
+        while True:
+            time.sleep(PARENT_POLL_S)
+            if orphaned():
+                os._exit(1)
+
+    threading.Thread(target=watch, name="quadrig-parent-watch", daemon=True).start()
+
 
 def _pool(workers: int) -> Any:
     """A process pool of ``workers`` processes, kept for later sweeps (tuning calls the
@@ -331,7 +401,11 @@ def _pool(workers: int) -> Any:
         ctx = mp.get_context(method)
         if method == "forkserver":
             ctx.set_forkserver_preload(["quadrig_mj.studies.engine"])
-        ex = _POOL[workers] = cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx)
+        me = os.getpid()
+        st = _proc_stat(me)
+        ex = _POOL[workers] = cf.ProcessPoolExecutor(
+            max_workers=workers, mp_context=ctx, initializer=_watch_parent,
+            initargs=(me, st[1] if st else None))
         if not getattr(_pool, "registered", False):
             atexit.register(shutdown_pool)
             _pool.registered = True  # type: ignore[attr-defined]
@@ -349,19 +423,28 @@ def _run_processes(tasks: Sequence[Task], workers: int, factory: ControllerFacto
                    metrics: MetricsFn, bar: Callable[[int | None], None]) -> list[list[dict]]:
     ex = _pool(workers)
     out: dict[int, list[dict]] = {}
-    futs = {ex.submit(run_task, t, factory, metrics): t for t in tasks}
+    futs: dict[cf.Future, Task] = {}
     try:
+        for t in tasks:
+            futs[ex.submit(run_task, t, factory, metrics)] = t
         for f in cf.as_completed(futs):
             t = futs[f]
             out[t.task_id] = f.result()
             bar(len(t.jobs))
     except BaseException as e:
-        for f in futs:
-            f.cancel()
-        if isinstance(e, (BrokenProcessPool, KeyboardInterrupt)):
-            # Interrupted: stop the workers now rather than after their current tasks.
-            for proc in list(getattr(ex, "_processes", {}).values()):
+        if not isinstance(e, (BrokenProcessPool, KeyboardInterrupt)):
+            for f in futs:
+                f.cancel()
+        else:
+            # Interrupted (SIGINT, SIGTERM): stop the workers now rather than after their
+            # current tasks. The futures are not cancelled first: the pool's manager
+            # thread fails the pending ones itself, and on Python 3.11 it raises
+            # InvalidStateError (a traceback on stderr) for a cancelled one.
+            procs = list((getattr(ex, "_processes", None) or {}).values())
+            for proc in procs:
                 proc.terminate()
+            for proc in procs:  # reaped before this process goes on (or exits)
+                proc.join(1.0)
             ex.shutdown(wait=False, cancel_futures=True)
             _POOL.clear()
         raise
