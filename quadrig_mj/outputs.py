@@ -268,3 +268,10 @@ class AtomicOutput:
             self.commit()
         else:
             self.discard()
+
+
+def write_output(path: str | os.PathLike[str], data: bytes | str, force: bool) -> Path:
+    """Write a whole (small) output at once through :class:`AtomicOutput`; text as UTF-8."""
+    with AtomicOutput(path, force) as out:
+        out.file.write(data.encode() if isinstance(data, str) else data)
+    return out.path

@@ -213,3 +213,40 @@ def test_an_ignored_sigterm_stays_ignored():
             assert signal.getsignal(signal.SIGTERM) is not signal.SIG_DFL
     finally:
         signal.signal(signal.SIGHUP, old)
+
+
+def test_sweep_tables_and_plots_are_written_aside_and_never_through_a_symlink(tmp_path):
+    from quadrig_mj.studies.tables import SweepTable, plot_summary
+
+    victim = tmp_path / "victim.txt"
+    victim.write_text("precious")
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "runs.csv").symlink_to(victim)
+    (out / "itse.png").symlink_to(victim)
+    table = SweepTable([{"job_id": 0, "controller": "lqr", "status": "ok", "itse": 0.5,
+                         "max_final_error_rad": 0.0}])
+    table.write_csv(out / "runs.csv")
+    plot_summary(table, out / "itse.png")
+    assert victim.read_text() == "precious"
+    assert not (out / "runs.csv").is_symlink() and not (out / "itse.png").is_symlink()
+    assert (out / "runs.csv").read_text().startswith("job_id,controller")
+    assert (out / "itse.png").read_bytes()[:4] == b"\x89PNG"
+    assert sorted(p.name for p in out.iterdir()) == ["itse.png", "runs.csv"]  # no temporary
+
+
+def test_a_failed_table_write_leaves_the_old_file_and_no_temporary(tmp_path, monkeypatch):
+    from quadrig_mj import outputs
+    from quadrig_mj.errors import QuadrigError
+    from quadrig_mj.studies.tables import SweepTable
+
+    old = tmp_path / "runs.csv"
+    old.write_text("old\n")
+
+    def full(self, data):
+        raise OSError(28, "No space left on device", self.name)
+
+    monkeypatch.setattr(outputs.NamedFile, "write", full)
+    with pytest.raises(QuadrigError, match="No space left"):
+        SweepTable([{"job_id": 0}]).write_csv(old)
+    assert old.read_text() == "old\n" and [p.name for p in tmp_path.iterdir()] == ["runs.csv"]

@@ -68,6 +68,7 @@ def _controllers(text: str) -> list[str]:
 
 def run(args: argparse.Namespace) -> int:
     from quadrig_mj.studies import sweep
+    from quadrig_mj.studies.engine import SweepIncomplete
     from quadrig_mj.api import controller_config, load_scenario
 
     from quadrig_mj import limits
@@ -81,6 +82,11 @@ def run(args: argparse.Namespace) -> int:
         limits.check_count("--workers", args.workers, limits.MAX_WORKERS)
     if args.duration is not None:
         limits.check_duration("--duration", args.duration)
+    if args.scheduler:
+        from quadrig_mj.studies.engine import check_scheduler_address, quiet_dask_logging
+
+        check_scheduler_address(args.scheduler)
+        quiet_dask_logging()
     names = _controllers(args.controllers)
     spec = load_scenario(args.scenario, duration_s=args.duration)
     configs = {n: controller_config(n, spec) for n in names}
@@ -95,8 +101,14 @@ def run(args: argparse.Namespace) -> int:
           f"{args.seed}) on {spec.name}, {spec.scenario.duration_s:g} s each, {where}",
           file=sys.stderr)
     t0 = time.perf_counter()
-    table = sweep.run_sweep(jobs, workers=args.workers, scheduler=args.scheduler,
-                            progress=False if args.no_progress else None)
+    try:
+        table = sweep.run_sweep(jobs, workers=args.workers, scheduler=args.scheduler,
+                                progress=False if args.no_progress else None)
+    except SweepIncomplete as e:  # the cluster failed: keep the runs that finished
+        if not e.table.rows:
+            raise
+        kept = e.table.write_csv(args.out_dir / "runs.incomplete.csv")
+        raise QuadrigError(f"{e} (kept in {kept})") from None
     wall = time.perf_counter() - t0
     out = args.out_dir
     runs_csv = table.write_csv(out / "runs.csv")

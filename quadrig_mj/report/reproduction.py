@@ -32,6 +32,7 @@ import numpy as np
 
 from quadrig_mj.api import RunOutput
 from quadrig_mj.errors import QuadrigError
+from quadrig_mj.outputs import AtomicOutput, write_output
 from quadrig_mj.resources import DOCS, resource_path
 from quadrig_mj.studies.tuning import Mapper
 
@@ -249,8 +250,11 @@ def plot_responses(outputs: Mapping[tuple[str, str], RunOutput], table: Table,
     fig.suptitle(f"{table.figure} analog: scenario {sc.name} "
                  f"(x0 = {tuple(sc.initial_angles_rad)} rad)", fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, dpi=100, metadata={"Software": None})
-    plt.close(fig)
+    try:
+        with AtomicOutput(path, True) as out:  # never a partial file, never via a symlink
+            fig.savefig(out.file, dpi=100, format="png", metadata={"Software": None})
+    finally:
+        plt.close(fig)
 
 
 # ----------------------------------------------------------------------------- report
@@ -329,7 +333,7 @@ def write_report(outputs: Mapping[tuple[str, str], RunOutput], out_dir: Path) ->
         rows = table_rows(outputs, t, paper)
         rows_by_table[t.key] = rows
         p = out_dir / f"{t.key}.csv"
-        p.write_text(csv_text(rows))
+        write_output(p, csv_text(rows), True)
         written.append(p)
         settle = [r["settling_time_s"] for r in rows if math.isfinite(r["settling_time_s"])]
         t_plot = min(horizon, math.ceil(2.0 * max(settle))) if settle else None
@@ -379,7 +383,7 @@ def write_report(outputs: Mapping[tuple[str, str], RunOutput], out_dir: Path) ->
                f"[`{t.key}.csv`]({t.key}.csv).", ""]
     md += ["## What differs from the paper, and why", ""] + discussion(outputs, rows_by_table)
     p = out_dir / "reproduction.md"
-    p.write_text("\n".join(md).rstrip() + "\n")
+    write_output(p, "\n".join(md).rstrip() + "\n", True)
     written.append(p)
     return written
 

@@ -451,29 +451,177 @@ def _run_processes(tasks: Sequence[Task], workers: int, factory: ControllerFacto
     return [out[t.task_id] for t in tasks]
 
 
-def _run_dask(tasks: Sequence[Task], scheduler: str, factory: ControllerFactory,
-              metrics: MetricsFn, bar: Callable[[int | None], None]) -> list[list[dict]]:
-    try:
-        from distributed import Client, as_completed
-    except ImportError:  # pragma: no cover - distributed is a dependency
-        raise QuadrigError("--scheduler needs the 'distributed' package") from None
+#: Deadline of every exchange with a Dask scheduler [s]: to answer as one, to have a
+#: worker, and to have one again after the last worker left or the scheduler dropped.
+DASK_TIMEOUT_S = 10.0
+#: How often a Dask sweep checks its scheduler and workers while waiting for results [s].
+DASK_POLL_S = 0.5
+#: Protocols a ``--scheduler`` address may use.
+DASK_PROTOCOLS = ("tcp", "tls", "ws", "wss")
+
+
+class SweepIncomplete(QuadrigError):
+    """The cluster failed mid-sweep; ``table`` holds the rows of the tasks that finished
+    (ordered by job id), ``total`` the number of runs asked for."""
+
+    def __init__(self, message: str, table: SweepTable, total: int) -> None:
+        super().__init__(message)
+        self.table, self.total = table, total
+
+
+def _first_line(e: BaseException) -> str:
+    text = str(e).strip()
+    return text.splitlines()[0] if text else type(e).__name__
+
+
+def _probe_scheduler(address: str, timeout: float) -> dict:
+    """The ``identity`` of the Dask scheduler at ``address`` within ``timeout`` seconds;
+    a :class:`QuadrigError` if nothing answers, or something that is not a Dask scheduler
+    (an HTTP server, a silent port) does. Runs in a thread of its own with its own event
+    loop, so it works under a running loop (Jupyter) too."""
+    import asyncio
+
+    from distributed.comm import connect
+
+    async def ask() -> Any:
+        comm = await connect(address, timeout=timeout)
+        try:
+            await comm.write({"op": "identity", "reply": True})
+            return await comm.read()
+        finally:
+            comm.abort()
+
+    box: dict[str, Any] = {}
+
+    def target() -> None:
+        try:
+            box["info"] = asyncio.run(asyncio.wait_for(ask(), timeout))
+        except BaseException as e:  # noqa: BLE001 - reported below, as one line
+            box["error"] = e
+
+    t = threading.Thread(target=target, name="quadrig-dask-probe", daemon=True)
+    t.start()
+    t.join(timeout + 1.0)
+    where = f"the Dask scheduler {address}"
+    err = box.get("error")
+    if t.is_alive() or isinstance(err, (TimeoutError, asyncio.TimeoutError)):
+        raise QuadrigError(f"{where} did not answer within {timeout:g} s (is it a Dask "
+                           "scheduler?)")
+    if err is not None:
+        if isinstance(err, OSError):
+            raise QuadrigError(f"cannot connect to {where}: {_first_line(err)}")
+        raise QuadrigError(f"{where} is not a Dask scheduler (its reply is not the Dask "
+                           f"protocol: {type(err).__name__})")
+    info = box.get("info")
+    if not isinstance(info, dict) or info.get("type") != "Scheduler":
+        raise QuadrigError(f"{where} is not a Dask scheduler (it answered {str(info)[:60]!r})")
+    return info
+
+
+def check_scheduler_address(scheduler: Any) -> str:
+    """``scheduler`` as a ``PROTOCOL://HOST:PORT`` of a supported protocol (one line if not)."""
     if not isinstance(scheduler, str) or "://" not in scheduler:
         raise QuadrigError(f"scheduler {scheduler!r} must be an address like tcp://HOST:PORT")
+    proto = scheduler.split("://", 1)[0].lower()
+    if proto not in DASK_PROTOCOLS:
+        raise QuadrigError(f"scheduler {scheduler}: protocol {proto}:// is not supported "
+                           f"(use {', '.join(p + '://' for p in DASK_PROTOCOLS)})")
+    return scheduler
+
+
+def quiet_dask_logging() -> None:
+    """Silence ``distributed``'s log (its reconnection errors come with tracebacks) for
+    the command line, which reports a failing cluster as its one-line error."""
+    import logging
+
+    import distributed  # noqa: F401 - configures its loggers on import; then override
+
+    for name in ("distributed", "distributed.client", "distributed.worker",
+                 "distributed.scheduler", "distributed.core", "distributed.batched",
+                 "distributed.comm", "distributed.nanny", "tornado", "tornado.application"):
+        logging.getLogger(name).setLevel(logging.CRITICAL)
+
+
+def _run_dask(tasks: Sequence[Task], scheduler: str, factory: ControllerFactory,
+              metrics: MetricsFn, bar: Callable[[int | None], None],
+              timeout: float | None = None) -> list[list[dict]]:
+    """The tasks on a Dask cluster, with deadlines: the address must answer as a Dask
+    scheduler with at least one worker within ``timeout`` (:data:`DASK_TIMEOUT_S`), and a
+    sweep whose cluster loses its last worker or its scheduler for that long ends with
+    :class:`SweepIncomplete` (the finished rows kept) instead of waiting forever."""
     try:
-        client = Client(scheduler, timeout="10s")
-    except (OSError, TimeoutError, ValueError) as e:
+        from distributed import Client, wait
+    except ImportError:  # pragma: no cover - distributed is a dependency
+        raise QuadrigError("--scheduler needs the 'distributed' package") from None
+    import asyncio
+    import time
+
+    timeout = DASK_TIMEOUT_S if timeout is None else timeout
+    check_scheduler_address(scheduler)
+    _probe_scheduler(scheduler, timeout)
+    try:
+        client = Client(scheduler, timeout=f"{timeout}s")
+    except Exception as e:  # noqa: BLE001 - OSError, TimeoutError, ValueError, ...
         raise QuadrigError(f"cannot connect to the Dask scheduler {scheduler}: "
-                           f"{str(e).splitlines()[0] if str(e) else type(e).__name__}") from None
+                           f"{_first_line(e)}") from None
     out: dict[int, list[dict]] = {}
+    total = sum(len(t.jobs) for t in tasks)
+
+    def incomplete(why: str) -> SweepIncomplete:
+        rows = sorted((r for c in out.values() for r in c), key=lambda r: r["job_id"])
+        return SweepIncomplete(f"{why}: {len(rows)} of {total} runs finished", SweepTable(rows),
+                               total)
+
+    def workers() -> int | None:
+        """Workers the scheduler has now; None if it does not answer."""
+        try:
+            info = client.sync(client.scheduler.identity, n_workers=0,
+                               callback_timeout=min(timeout, 5.0))
+            return int(info["n_workers"])
+        except Exception:  # noqa: BLE001 - any failure means no answer
+            return None
+
     try:
+        try:
+            client.wait_for_workers(1, timeout=timeout)
+        except (TimeoutError, OSError):
+            raise QuadrigError(f"the Dask scheduler {scheduler} has no workers (waited "
+                               f"{timeout:g} s)") from None
         tag = uuid.uuid4().hex
         futs = client.map(run_task, list(tasks), factory=factory, metrics=metrics, pure=False,
                           key=[f"quadrig-task-{tag}-{t.task_id}" for t in tasks])
         by_key = {f.key: t for f, t in zip(futs, tasks)}
-        for f in as_completed(futs):
-            t = by_key[f.key]
-            out[t.task_id] = f.result()
-            bar(len(t.jobs))
+        pending = set(futs)
+        healthy = time.monotonic()
+        while pending:
+            try:
+                done, pending = wait(list(pending), timeout=DASK_POLL_S,
+                                     return_when="FIRST_COMPLETED")
+            except TimeoutError:
+                done = set()
+            except (cf.CancelledError, asyncio.CancelledError) as e:
+                # FuturesCancelledError: the client lost the scheduler
+                raise incomplete(f"the Dask scheduler {scheduler} was lost "
+                                 f"({_first_line(e).rstrip(':')})") from None
+            for f in done:
+                if f.status == "cancelled":  # the scheduler forgot it (restarted, lost)
+                    raise incomplete(f"the Dask scheduler {scheduler} lost the sweep's tasks")
+                t = by_key[f.key]
+                out[t.task_id] = f.result()
+                bar(len(t.jobs))
+            if not pending or done:
+                healthy = time.monotonic()
+                continue
+            n = workers()
+            if n:
+                healthy = time.monotonic()
+            elif time.monotonic() - healthy > timeout:
+                why = (f"the Dask scheduler {scheduler} stopped answering" if n is None else
+                       f"the Dask scheduler {scheduler} has had no workers")
+                raise incomplete(f"{why} for {timeout:g} s")
     finally:
-        client.close()
+        try:
+            client.close(timeout=min(timeout, 5.0))
+        except Exception:  # noqa: BLE001 - a dead scheduler: nothing to close
+            pass
     return [out[t.task_id] for t in tasks]

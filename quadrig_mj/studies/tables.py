@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import io
 import math
 import os
 from collections.abc import Mapping
@@ -13,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from quadrig_mj.errors import QuadrigError
+from quadrig_mj.outputs import AtomicOutput, write_output
 from quadrig_mj.sim.metrics import UNITS
 from quadrig_mj.sim.scenario import OK
 
@@ -30,17 +32,19 @@ class SweepTable:
                 cols.update(dict.fromkeys(r))
             self.columns = list(cols)
 
-    def write_csv(self, path: str | os.PathLike[str]) -> Path:
-        """Floats are written with ``repr`` (they read back exactly)."""
+    def write_csv(self, path: str | os.PathLike[str], force: bool = True) -> Path:
+        """Floats are written with ``repr`` (they read back exactly). Written aside and
+        renamed when complete (:class:`quadrig_mj.outputs.AtomicOutput`): never a partial
+        file, never through a symlink; an existing file is replaced only with ``force``."""
         p = Path(path)
+        buf = io.StringIO(newline="")
+        wr = csv.DictWriter(buf, fieldnames=self.columns, extrasaction="ignore")
+        wr.writeheader()
+        for r in self.rows:
+            wr.writerow({k: (repr(v) if isinstance(v, float) else v) for k, v in r.items()})
         try:
             p.parent.mkdir(parents=True, exist_ok=True)
-            with p.open("w", newline="") as f:
-                wr = csv.DictWriter(f, fieldnames=self.columns, extrasaction="ignore")
-                wr.writeheader()
-                for r in self.rows:
-                    wr.writerow({k: (repr(v) if isinstance(v, float) else v)
-                                 for k, v in r.items()})
+            write_output(p, buf.getvalue(), force)
         except OSError as e:
             raise QuadrigError(f"cannot write {p}: {e.strerror or e}") from None
         return p
@@ -77,7 +81,8 @@ def summarize(table: SweepTable, by: str = "controller", value: str = "itse",
 
 
 def plot_summary(table: SweepTable, path: str | os.PathLike[str], by: str = "controller",
-                 value: str = "itse", title: str = "", tol_rad: float = FAILURE_TOL_RAD) -> Path:
+                 value: str = "itse", title: str = "", tol_rad: float = FAILURE_TOL_RAD,
+                 force: bool = True) -> Path:
     """PNG: distribution of ``value`` per group (box and points) with failure counts."""
     import matplotlib
 
@@ -106,7 +111,8 @@ def plot_summary(table: SweepTable, path: str | os.PathLike[str], by: str = "con
     p = Path(path)
     try:
         p.parent.mkdir(parents=True, exist_ok=True)
-        fig.savefig(p, dpi=120)
+        with AtomicOutput(p, force) as out:  # never a partial file, never via a symlink
+            fig.savefig(out.file, dpi=120, format="png")
     except OSError as e:
         raise QuadrigError(f"cannot write {p}: {e.strerror or e}") from None
     finally:
