@@ -250,3 +250,28 @@ def test_a_failed_table_write_leaves_the_old_file_and_no_temporary(tmp_path, mon
     with pytest.raises(QuadrigError, match="No space left"):
         SweepTable([{"job_id": 0}]).write_csv(old)
     assert old.read_text() == "old\n" and [p.name for p in tmp_path.iterdir()] == ["runs.csv"]
+
+
+def test_sigterm_of_tune_stops_its_workers(tmp_path):
+    p = subprocess.Popen([QUADRIG, "tune", "lqr", "--out", str(tmp_path / "t.toml")],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=ENV,
+                         cwd=tmp_path)
+    kids: dict[int, int] = {}
+    try:
+        wait_for(lambda: len(descendants(p.pid)) >= 3, 60, "tune's worker processes")
+        time.sleep(0.5)
+        kids = descendants(p.pid)
+        p.send_signal(signal.SIGTERM)
+        read_to_eof(p.stdout, 10)
+        rc = p.wait(10)
+        err = p.stderr.read().decode()
+        wait_for(lambda: not running(kids), 5, f"processes {running(kids)} to end", 0.1)
+    finally:
+        _kill_all(running(kids))
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+        p.stdout.close()
+        p.stderr.close()
+    assert rc == 128 + signal.SIGTERM and err.splitlines() == ["quadrig: terminated"], err
+    assert list(tmp_path.iterdir()) == []
