@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from quadrig_mj.errors import QuadrigError
-from quadrig_mj.sim.loop import Observer, Result, simulate
+from quadrig_mj.sim.loop import Observer, Result, run_batch
 from quadrig_mj.sim.metrics import Metrics, compute
 from quadrig_mj.sim.scenarios import ScenarioSpec, controllers_model, load_scenario as _load
 from quadrig_mj.studies.tuning import GAINS, controller_config, make_controller  # noqa: F401
@@ -87,18 +87,43 @@ def run(spec: ScenarioSpec | str | Path = "nominal", controller: Any = "lqr", *,
         A :class:`ScenarioSpec`, a built-in scenario name or a TOML path.
     controller:
         A controller name (built with :func:`make_controller`) or a controller object
-        (``update(t, x, omega) -> Command``, ``reset()``); ``config``/``gains`` apply to
+        (the batch interface of :class:`quadrig_controllers.base.Controller`, or a scalar
+        ``update(t, x, omega) -> Command`` with ``reset()``); ``config``/``gains`` apply to
         names only.
     """
-    if not isinstance(spec, ScenarioSpec):
-        spec = _load(spec)
-    if isinstance(controller, str):
-        ctl = make_controller(controller, spec, config, gains)
-    elif config:
-        raise QuadrigError("run: config applies to a controller given by name, not to the "
-                           f"controller object {controller!r}")
-    else:
-        ctl = controller
-    result = simulate(spec.scenario, ctl, observers=observers)
-    model = controllers_model(spec.scenario)
-    return RunOutput(result=result, metrics=compute(result, model.omega_hover))
+    return run_many([spec], [controller], config=config, gains=gains,
+                    observers=[observers])[0]
+
+
+def run_many(specs: Sequence[ScenarioSpec | str | Path], controllers: Sequence[Any], *,
+             config: Mapping[str, Any] | None = None, gains: str = "tuned",
+             observers: Sequence[Sequence[Observer]] | None = None) -> list[RunOutput]:
+    """Simulate ``controllers[i]`` on ``specs[i]`` for every i, all in one closed loop
+    (:func:`quadrig_mj.sim.loop.run_batch`): the same results as one :func:`run` each,
+    in one pass. Runs of one controller name with the same parameters and model share one
+    batch controller. ``observers[i]`` watch run i."""
+    if len(specs) != len(controllers):
+        raise QuadrigError(f"run_many: {len(specs)} scenarios but {len(controllers)} "
+                           "controllers")
+    specs = [s if isinstance(s, ScenarioSpec) else _load(s) for s in specs]
+    shared: dict[tuple, Any] = {}
+    ctls = []
+    for spec, c in zip(specs, controllers):
+        if isinstance(c, str):
+            cfg = controller_config(c, spec, config, gains)
+            key = (c, controllers_model(spec.scenario), tuple(sorted(cfg.items(), key=str)))
+            try:
+                hash(key)
+            except TypeError:  # unhashable configuration values: no sharing
+                key = (id(spec), c)
+            if key not in shared:
+                shared[key] = make_controller(c, spec, config, gains)
+            ctls.append(shared[key])
+        elif config:
+            raise QuadrigError("run: config applies to a controller given by name, not to "
+                               f"the controller object {c!r}")
+        else:
+            ctls.append(c)
+    results = run_batch([s.scenario for s in specs], ctls, observers=observers)
+    return [RunOutput(result=r, metrics=compute(r, controllers_model(s.scenario).omega_hover))
+            for s, r in zip(specs, results)]

@@ -24,7 +24,15 @@ from quadrig_mj.studies.tuning import CORNERS, TUNED_PATH, read_tuned_raw
 
 @pytest.fixture(scope="module")
 def seed_runs() -> dict[str, api.RunOutput]:
-    return {c: api.run("nominal", c) for c in NAMES}
+    return dict(zip(NAMES, api.run_many(["nominal"] * len(NAMES), list(NAMES))))
+
+
+@pytest.fixture(scope="module")
+def corner_runs() -> dict[tuple, api.RunOutput]:
+    """Every controller from every corner, all in one closed loop."""
+    keys = [(name, x0) for name in NAMES for x0 in CORNERS]
+    specs = [api.load_scenario("nominal", initial_angles_rad=x0) for _, x0 in keys]
+    return dict(zip(keys, api.run_many(specs, [name for name, _ in keys])))
 
 
 def _paper_controllers() -> set[str]:
@@ -59,10 +67,9 @@ def test_regulates_the_seed_initial_state(seed_runs: dict[str, api.RunOutput],
 
 @pytest.mark.parametrize("x0", CORNERS, ids=[str(c) for c in CORNERS])
 @pytest.mark.parametrize("name", NAMES)
-def test_regulates_from_the_corners_of_the_tilt_range(name: str,
+def test_regulates_from_the_corners_of_the_tilt_range(corner_runs, name: str,
                                                       x0: tuple[float, float, float]) -> None:
-    spec = api.load_scenario("nominal", initial_angles_rad=x0)
-    m = api.run(spec, name).metrics
+    m = corner_runs[(name, x0)].metrics
     assert m.status == "ok", m
     assert m.max_final_error_rad <= SETTLE_TOL_RAD
-    assert math.isfinite(m.settling_time_s) and m.settling_time_s < spec.scenario.duration_s
+    assert math.isfinite(m.settling_time_s) and m.settling_time_s < m.horizon_s

@@ -8,6 +8,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import re
 import tempfile
@@ -182,16 +183,19 @@ def recording_mapper(args: argparse.Namespace) -> tuple[Callable[..., Any], list
                 check_output(out_dir / f"{stem}.mcap", args.force)
             if video_dir is not None:
                 check_output(video_dir / f"{stem}.mp4", args.force)
-        for job, stem in zip(jobs, stems):
-            spec = api.load_scenario(job.scenario)
-            rr = RunRecording(args, job.scenario, job.controller, metrics_for(spec),
-                              out=None if args.no_record else out_dir / f"{stem}.mcap",
-                              video=None if video_dir is None else video_dir / f"{stem}.mp4",
-                              metadata={"gains": "tuned", "compare": stamp})
-            with rr:
-                out = api.run(spec, job.controller, observers=rr.observers)
+        specs = [api.load_scenario(j.scenario) for j in jobs]
+        with contextlib.ExitStack() as stack:  # every run recorded, all in one loop
+            rrs = [stack.enter_context(RunRecording(
+                args, job.scenario, job.controller, metrics_for(spec),
+                out=None if args.no_record else out_dir / f"{stem}.mcap",
+                video=None if video_dir is None else video_dir / f"{stem}.mp4",
+                metadata={"gains": "tuned", "compare": stamp}))
+                for job, stem, spec in zip(jobs, stems, specs)]
+            outs = api.run_many(specs, [j.controller for j in jobs],
+                                observers=[rr.observers for rr in rrs])
+        for rr in rrs:
             notes.extend(rr.finish())
-            yield out
+        return outs
 
     return mapper, notes
 

@@ -74,7 +74,18 @@ def run_job(job: Job) -> RunOutput:
     return run(job.scenario, job.controller)
 
 
-def run_all(mapper: Mapper = map,
+def batch_mapper(fn: Any, jobs: Any) -> list[RunOutput]:
+    """Every job in one closed loop (``api.run_many``): the runs of :func:`run_job`, at
+    once. Any other function is mapped with the builtin ``map``."""
+    from quadrig_mj.api import run_many
+
+    jobs = list(jobs)
+    if fn is not run_job:
+        return list(map(fn, jobs))
+    return run_many([j.scenario for j in jobs], [j.controller for j in jobs])
+
+
+def run_all(mapper: Mapper = batch_mapper,
             names: Sequence[str] | None = None) -> dict[tuple[str, str], RunOutput]:
     """The controllers ``names`` (default: every registered one) on both scenarios:
     ``{(scenario, controller): RunOutput}``."""
