@@ -291,11 +291,11 @@ class Actuators:
     def quantize(self, omega: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Clip commands (N, 4) to the rig's limits, then round each to the nearest command
         level [rad/s]; returns them and (N,) whether the limits cut a command."""
-        w = np.clip(omega, self.lo, self.hi)
+        w = np.minimum(np.maximum(omega, self.lo), self.hi)
         clipped = (w != omega).any(axis=1)
         if self.any_leveled:
             q = self.lo + np.round((w - self.lo) / self.step) * self.step
-            q = np.clip(q, self.lo, self.hi)
+            q = np.minimum(np.maximum(q, self.lo), self.hi)
             w = np.where(self.leveled[:, None], q, w)
         return w, clipped
 

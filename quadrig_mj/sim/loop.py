@@ -162,6 +162,57 @@ def _batch_rigs(scenarios: Sequence[Scenario], rigs: Sequence[Rig | None] | None
     return out
 
 
+class BatchEngine:
+    """N simulations on ``mujoco.batch`` (one model per simulation if they differ), seen
+    through live (N, ...) arrays: the loop's engine for N > 1."""
+
+    def __init__(self, models: Sequence[mujoco.MjModel], nthread: int) -> None:
+        m0 = models[0]
+        b = self.batch = mujoco.batch.Batch(m0, nsim=len(models), nthread=nthread)
+        if any(m is not m0 for m in models):
+            b.set_models(list(models))
+        self.qpos, self.qvel, self.ctrl = b.bind("qpos"), b.bind("qvel"), b.bind("ctrl")
+        self.xfrc, self.act, self._time = b.bind("xfrc_applied"), b.bind("act"), b.bind("time")
+
+    def reset(self, keyframe: int) -> None:
+        self.batch.reset(keyframe=keyframe, stage=mujoco.mjtStage.mjSTAGE_NONE)
+
+    def forward(self) -> None:
+        self.batch.forward()
+
+    def times(self) -> np.ndarray:
+        return self._time
+
+    def step(self, ids: np.ndarray | None) -> None:
+        self.batch.step(ids)
+
+
+class DataEngine:
+    """One simulation on one ``MjData`` with ``mj_step``, seen through the same live (1, ...)
+    arrays as :class:`BatchEngine`: the loop's engine for N = 1, where a batch call's fixed
+    cost (loading and saving the state row) would add about a bare step's time to each
+    physics step (docs/performance.md). ``mujoco.batch`` is bit-identical to this serial
+    stepping, so a run gives the same numbers through either engine (tested)."""
+
+    def __init__(self, model: mujoco.MjModel) -> None:
+        self.model, d = model, mujoco.MjData(model)
+        self.data = d
+        self.qpos, self.qvel, self.ctrl = d.qpos[None], d.qvel[None], d.ctrl[None]
+        self.xfrc, self.act = d.xfrc_applied[None], d.act[None]
+
+    def reset(self, keyframe: int) -> None:
+        mujoco.mj_resetDataKeyframe(self.model, self.data, keyframe)
+
+    def forward(self) -> None:
+        mujoco.mj_forward(self.model, self.data)
+
+    def times(self) -> np.ndarray:
+        return np.array([self.data.time])
+
+    def step(self, ids: np.ndarray | None) -> None:
+        mujoco.mj_step(self.model, self.data)
+
+
 class Loop:
     """N runs in lockstep, driven one control sample at a time.
 
@@ -216,28 +267,22 @@ class Loop:
                                "(quadrig_mj/limits.py): run fewer or shorter runs at once")
 
         # ---- the engine: one batch, each run on its own model if plants differ
-        self.batch = mujoco.batch.Batch(m0, nsim=n, nthread=nthread)
-        models = [r.model for r in self.rigs]
-        if any(mod is not m0 for mod in models):
-            self.batch.set_models(models)
-        b = self.batch
-        self.qpos, self.qvel, self.ctrl = b.bind("qpos"), b.bind("qvel"), b.bind("ctrl")
-        self.time = b.bind("time")
-        self.xfrc = b.bind("xfrc_applied")
         key = mujoco.mj_name2id(m0, mujoco.mjtObj.mjOBJ_KEY, "hover")
         if key < 0:
             raise QuadrigError(f"model {rig0.path} lacks keyframe 'hover'")
-        b.reset(keyframe=key, stage=mujoco.mjtStage.mjSTAGE_NONE)
+        eng = self.engine = (DataEngine(m0) if n == 1 else
+                             BatchEngine([r.model for r in self.rigs], nthread))
+        self.qpos, self.qvel, self.ctrl, self.xfrc = eng.qpos, eng.qvel, eng.ctrl, eng.xfrc
+        eng.reset(key)
         self.iq, self.iv = rig0.angle_qpos, rig0.angle_dof
         self.iprop, self.imotor, self.iaero = rig0.prop_dof, rig0.motor, rig0.aero
         if m0.na:
-            b.bind("act")[:] = self.ctrl[:, self.imotor]
+            eng.act[:] = self.ctrl[:, self.imotor]
         x0 = np.array([sc.initial_angles_rad + sc.initial_rates_rad_s for sc in self.scenarios],
                       dtype=float)
         self.qpos[:, self.iq] = x0[:, :3]
         self.qvel[:, self.iv] = x0[:, 3:]
-        b.forward()
-        self.time[:] = 0.0
+        eng.forward()
 
         # ---- per-run constants
         params = [r.params for r in self.rigs]
@@ -370,7 +415,7 @@ class Loop:
         scale = None if self.thrust_scale is None else self.faults.thrust_scale
         for _ in range(self.substeps):
             self.ctrl[:, self.iaero] = aero_ctrl(self.qvel[:, self.iprop], scale)
-            self.batch.step(ids)
+            self.engine.step(ids)
         self._classify(k, self._sat)
 
     def act(self, omega: np.ndarray, saturated: np.ndarray) -> None:
@@ -385,13 +430,14 @@ class Loop:
         if self._any_sat_limit:
             self._n_sat = np.where(sat, self._n_sat + 1, 0)
         # one cheap test for the common case: every run fine and none at its end
-        if (k + 1 < self._first_end and self.time.min() >= t_next - self.eps_t
+        time = self.engine.times()
+        if (k + 1 < self._first_end and time.min() >= t_next - self.eps_t
                 and max(np.abs(q).max(), np.abs(v).max()) <= MAX_VALUE
                 and (self._hold_all or ((self.lo < ang) & (ang < self.hi)).all())
                 and not (self._any_sat_limit and (self._n_sat > self.sat_limit).any())):
             return
         act = self.active
-        reset = self.time < t_next - self.eps_t
+        reset = time < t_next - self.eps_t
         huge = ~((np.abs(q) <= MAX_VALUE).all(axis=1) & (np.abs(v) <= MAX_VALUE).all(axis=1))
         stop = ~((self.lo < ang) & (ang < self.hi)).all(axis=1) & ~self.hold
         over = self._n_sat > self.sat_limit
@@ -521,6 +567,8 @@ def _run_loop(scenarios: list[Scenario], controllers: list[Any], rigs: list[Rig 
     N = int(loop.n_steps.max())
     w = np.empty((loop.n, 4))
     sat = np.zeros(loop.n, dtype=bool)
+    watched = any(obs)
+    whole = len(order) == 1  # one controller for every run: no row gathering
     while not loop.done:
         k = loop.k
         t, xs, oms = loop.observe()
@@ -529,7 +577,8 @@ def _run_loop(scenarios: list[Scenario], controllers: list[Any], rigs: list[Rig 
             if not live.any():
                 continue
             try:
-                cmd = g.ctrl.update(t, xs[g.ids], oms[g.ids])
+                cmd = g.ctrl.update(t, xs, oms) if whole else g.ctrl.update(t, xs[g.ids],
+                                                                            oms[g.ids])
                 gw = np.asarray(cmd.omega, dtype=float)
                 if gw.shape != (len(g.ids), 4):
                     raise ValueError(f"command of shape {gw.shape}, expected "
@@ -544,9 +593,10 @@ def _run_loop(scenarios: list[Scenario], controllers: list[Any], rigs: list[Rig 
             if loop.keep_full:
                 _store_info(g, cmd.info, k, N, runs)
         loop.command(w, sat)
-        for i in np.flatnonzero(loop.active):
-            for o in obs[i]:
-                o.step(runs[i], k)
+        if watched:
+            for i in np.flatnonzero(loop.active):
+                for o in obs[i]:
+                    o.step(runs[i], k)
         loop.advance()
     results: list[Result | None] = [None] * loop.n
     for g in order:
