@@ -275,3 +275,33 @@ def write_output(path: str | os.PathLike[str], data: bytes | str, force: bool) -
     with AtomicOutput(path, force) as out:
         out.file.write(data.encode() if isinstance(data, str) else data)
     return out.path
+
+
+def open_regular(path: str | os.PathLike[str], what: str = "file") -> Any:
+    """Open ``path`` for binary reading if it is a regular file (else one-line error).
+
+    Opened non-blocking first, so a FIFO or a device is refused without waiting for a
+    writer; the type is checked on the open descriptor, so it cannot change in between.
+    """
+    p = Path(path)
+    flags = os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_NOCTTY", 0) \
+        | getattr(os, "O_CLOEXEC", 0)
+    try:
+        fd = os.open(p, flags)
+    except FileNotFoundError:
+        raise QuadrigError(f"{p}: no such file") from None
+    except IsADirectoryError:
+        raise QuadrigError(f"{p} is a directory, not {what}") from None
+    except OSError as e:
+        raise QuadrigError(f"cannot read {p}: {e.strerror or e}") from None
+    st = os.fstat(fd)
+    if not stat.S_ISREG(st.st_mode):
+        os.close(fd)
+        kind = ("a directory" if stat.S_ISDIR(st.st_mode) else
+                "a FIFO" if stat.S_ISFIFO(st.st_mode) else
+                "a device" if stat.S_ISCHR(st.st_mode) or stat.S_ISBLK(st.st_mode) else
+                "a socket" if stat.S_ISSOCK(st.st_mode) else "not a regular file")
+        raise QuadrigError(f"{p} is {kind}, not {what}")
+    if hasattr(os, "set_blocking"):
+        os.set_blocking(fd, True)
+    return os.fdopen(fd, "rb")

@@ -329,8 +329,8 @@ def test_fifo_and_directory_inputs_do_not_block(tmp_path):
     assert r.returncode == 0, r.stderr
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 5 and all(ln.startswith("quadrig: ") for ln in lines), r.stderr
-    assert sum("FIFO" in ln for ln in lines) == 3, lines
-    assert "not a regular file" in lines[3] and "directory" in lines[4], lines
+    assert sum("FIFO" in ln for ln in lines) == 4, lines
+    assert "not a scenario file" in lines[3] and "directory" in lines[4], lines
 
 
 def _chunk_file(path, payload: bytes, declared: int) -> None:

@@ -41,7 +41,6 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
-import stat
 import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -51,6 +50,7 @@ from typing import Any
 import quadrig_controllers as qc
 from quadrig_mj.plant.analytic import LumpedParams
 from quadrig_mj.errors import QuadrigError
+from quadrig_mj.outputs import open_regular
 from quadrig_mj.limits import MAX_EXTENDS_DEPTH, MAX_SCENARIO_BYTES, MAX_TOML_DEPTH, check_horizon
 from quadrig_mj.sim.faults import REALISM_KEYS, realism_from_tables
 from quadrig_mj.plant.model import Perturbation, load_nominal_params
@@ -154,22 +154,13 @@ def _read_toml(p: Path, chain: tuple[Path, ...]) -> dict[str, Any]:
 def _read_bounded(p: Path) -> str:
     """The text of a regular file of at most MAX_SCENARIO_BYTES (checked before reading:
     a FIFO or device is refused without blocking, a huge file without reading it)."""
-    flags = os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_NOCTTY", 0) \
-        | getattr(os, "O_CLOEXEC", 0)
-    try:
-        fd = os.open(p, flags)
-    except FileNotFoundError:
-        raise QuadrigError(f"scenario file not found: {p}") from None
-    except OSError as e:
-        raise QuadrigError(f"cannot read scenario file {p}: {e.strerror or e}") from None
-    with os.fdopen(fd, "rb") as f:
-        st = os.fstat(fd)
-        if not stat.S_ISREG(st.st_mode):
-            raise QuadrigError(f"scenario file {p} is not a regular file")
-        if st.st_size > MAX_SCENARIO_BYTES:
-            raise QuadrigError(f"scenario file {p} has {st.st_size} bytes, more than the "
+    if not p.exists():
+        raise QuadrigError(f"scenario file not found: {p}")
+    with open_regular(p, "a scenario file") as f:
+        size = os.fstat(f.fileno()).st_size
+        if size > MAX_SCENARIO_BYTES:
+            raise QuadrigError(f"scenario file {p} has {size} bytes, more than the "
                                f"limit of {MAX_SCENARIO_BYTES} (quadrig_mj/limits.py)")
-        os.set_blocking(fd, True)
         try:
             raw = f.read(MAX_SCENARIO_BYTES + 1)
         except OSError as e:
