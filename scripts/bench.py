@@ -104,6 +104,20 @@ def bare_step_us(rig, steps: int, repeat: int) -> float:
     return best(run, repeat) / steps * 1e6
 
 
+def batch_of_one_step_us(rig, steps: int, repeat: int) -> float:
+    """One ``mujoco.batch`` simulation stepped one call per step [us per step]: why the
+    loop steps a single run on its own ``MjData`` instead (docs/performance.md)."""
+    b = mujoco.batch.Batch(rig.model, nsim=1, nthread=1)
+    key = mujoco.mj_name2id(rig.model, mujoco.mjtObj.mjOBJ_KEY, "hover")
+    b.reset(keyframe=key)
+
+    def run() -> None:
+        for _ in range(steps):
+            b.step()
+
+    return best(run, repeat) / steps * 1e6
+
+
 def single_run_us(spec, repeat: int) -> float:
     """One LQR run (tuned gains) through ``simulate()`` [us per physics step]."""
     sc = spec.scenario
@@ -219,6 +233,8 @@ def main(argv: list[str] | None = None) -> int:
                            "load_average_before": os.getloadavg()[0]}
     bare = raw["bare_mj_step_us"] = bare_step_us(rig, 20000 if not args.quick else 2000,
                                                  args.repeat)
+    raw["batch_of_one_us_per_step"] = batch_of_one_step_us(
+        rig, 20000 if not args.quick else 2000, args.repeat)
     raw["single_run_us_per_step"] = single_run_us(spec, args.repeat)
 
     sc = dataclasses.replace(spec.scenario, name="bench", duration_s=args.duration)
