@@ -39,7 +39,7 @@ import numpy as np
 
 from quadrig_mj.plant.analytic import LumpedParams, seed_torques
 
-from .base import BatchCommand, Controller, batch_inputs
+from .base import BatchCommand, Controller, accepts_ref, batch_inputs, batch_ref
 
 
 def rowwise_matvec(M: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -149,7 +149,9 @@ class Allocator:
 class TorqueController(Controller):
     """A controller that decides frame torques; the :class:`Allocator` turns them into speeds.
 
-    Subclasses implement :meth:`torques` over N rows. ``info`` gets the requested torques
+    Subclasses implement :meth:`torques` over N rows; a ``torques`` with a ``ref``
+    parameter gets the reference (N, 6) or None, one without it (written before references)
+    is called with three arguments. ``info`` gets the requested torques
     ``tau_x, tau_y, tau_z`` [N m], the allocator's ``tilt_scale`` [-] and ``yaw_clipped``
     (0/1), each (N,), plus the subclass's own entries.
     """
@@ -158,9 +160,10 @@ class TorqueController(Controller):
         super().__init__(model, config)
         self.allocator = Allocator(model)
         self.inertia = np.array([model.Ix, model.Iy, model.Iz])
+        self._torques_take_ref = accepts_ref(self.torques)
 
-    def torques(self, t: float, x: np.ndarray,
-                omega: np.ndarray) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    def torques(self, t: float, x: np.ndarray, omega: np.ndarray,
+                ref: np.ndarray | None = None) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         """Desired torques and extra info entries.
 
         Parameters
@@ -171,6 +174,8 @@ class TorqueController(Controller):
             (N, 6) frame states [rad, rad/s].
         omega:
             (N, 4) measured rotor speeds [rad/s].
+        ref:
+            (N, 6) reference [rad, rad/s] or None (zero: regulation).
 
         Returns
         -------
@@ -179,10 +184,15 @@ class TorqueController(Controller):
         """
         raise NotImplementedError
 
-    def update(self, t: float, x: np.ndarray, omega: np.ndarray) -> BatchCommand:
+    def update(self, t: float, x: np.ndarray, omega: np.ndarray,
+               ref: np.ndarray | None = None) -> BatchCommand:
         x, omega = batch_inputs(x, omega)
+        ref = batch_ref(ref, len(x))
         with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-            tau, info = self.torques(t, x, omega)
+            if ref is not None and self._torques_take_ref:
+                tau, info = self.torques(t, x, omega, ref)
+            else:
+                tau, info = self.torques(t, x, omega)
             alloc = self.allocator(tau)
         info.update(tau_x=tau[:, 0].copy(), tau_y=tau[:, 1].copy(), tau_z=tau[:, 2].copy(),
                     tilt_scale=np.asarray(alloc.tilt_scale, dtype=float),

@@ -29,8 +29,8 @@ import numpy as np
 from quadrig_mj.errors import QuadrigError
 from quadrig_mj.plant.analytic import LumpedParams
 
-__all__ = ["BatchCommand", "Command", "Controller", "PerRun", "ScalarController", "as_batch",
-           "batch_inputs"]
+__all__ = ["BatchCommand", "Command", "Controller", "PerRun", "ScalarController", "accepts_ref",
+           "as_batch", "batch_inputs", "batch_ref", "tracking_error"]
 
 
 @dataclass
@@ -122,8 +122,43 @@ def batch_inputs(x: np.ndarray, omega: np.ndarray) -> tuple[np.ndarray, np.ndarr
     return x, omega
 
 
+def batch_ref(ref: np.ndarray | None, n: int) -> np.ndarray | None:
+    """``ref`` as an (n, 6) float array (angles [rad], rates [rad/s]); None stays None
+    (regulation to zero). ValueError on another shape."""
+    if ref is None:
+        return None
+    ref = np.asarray(ref, dtype=float)
+    if ref.shape != (n, 6):
+        raise ValueError(f"batch controller: ref must be ({n}, 6), got {ref.shape}")
+    return ref
+
+
+def tracking_error(x: np.ndarray, ref: np.ndarray | None) -> np.ndarray:
+    """``x - ref`` (N, 6) (angle errors [rad], rate errors [rad/s]); ``x`` itself if None."""
+    return x if ref is None else x - ref
+
+
+def accepts_ref(update: Callable[..., Any]) -> bool:
+    """Whether ``update`` takes a ``ref`` argument (by name, or ``**kwargs``).
+
+    Controllers written before references (``update(t, x, omega)``) are called without it.
+    """
+    import inspect
+
+    try:
+        params = inspect.signature(update).parameters.values()
+    except (TypeError, ValueError):
+        return False
+    return any(p.name == "ref" and p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)
+               or p.kind == p.VAR_KEYWORD for p in params)
+
+
 class Controller(_Configured, abc.ABC):
-    """Batch controller base class: ``update(t, x (N, 6), omega (N, 4)) -> BatchCommand``.
+    """Batch controller base class: ``update(t, x (N, 6), omega (N, 4), ref=None) -> BatchCommand``.
+
+    ``ref`` (N, 6) is the reference (angles [rad], rates [rad/s]; None = zero, regulation).
+    Every shipped controller feeds back the tracking error ``x - ref`` and evaluates its
+    model terms (drift, gyroscopic terms, linearization) at the measured ``x``.
 
     Parameters
     ----------
@@ -152,7 +187,8 @@ class Controller(_Configured, abc.ABC):
         self.n = int(n)
 
     @abc.abstractmethod
-    def update(self, t: float, x: np.ndarray, omega: np.ndarray) -> BatchCommand:
+    def update(self, t: float, x: np.ndarray, omega: np.ndarray,
+               ref: np.ndarray | None = None) -> BatchCommand:
         """One control step of every run.
 
         Parameters
@@ -163,6 +199,8 @@ class Controller(_Configured, abc.ABC):
             (N, 6) frame states (phi, theta, psi, phi_dot, theta_dot, psi_dot) [rad, rad/s].
         omega:
             (N, 4) measured rotor speeds Omega_1..Omega_4 [rad/s].
+        ref:
+            (N, 6) reference (phi, theta, psi [rad], their rates [rad/s]) or None (zero).
 
         Returns
         -------
@@ -172,10 +210,12 @@ class Controller(_Configured, abc.ABC):
 
 
 class ScalarController(_Configured, abc.ABC):
-    """A controller for one run: ``update(t, x (6,), omega (4,)) -> Command``.
+    """A controller for one run: ``update(t, x (6,), omega (4,), ref=None) -> Command``.
 
     For users' own controllers; :class:`PerRun` / :func:`as_batch` run one instance per
-    run behind the batch interface.
+    run behind the batch interface. ``ref`` (6,) is the run's reference (angles [rad],
+    rates [rad/s]); an ``update`` without a ``ref`` parameter is called with three
+    arguments (it regulates to zero, as written).
     """
 
     def reset(self) -> None:
@@ -207,7 +247,9 @@ class PerRun:
     n:
         Number of runs prepared at construction (``reset(n)`` changes it).
 
-    ``update`` loops over the rows. A run whose command is not four numbers gets a NaN row
+    ``update`` loops over the rows, passing ``ref[i]`` (6,) to a scalar controller whose
+    ``update`` accepts ``ref`` (:func:`accepts_ref`) and the three-argument form
+    otherwise. A run whose command is not four numbers gets a NaN row
     (the simulator treats non-finite commands as divergence). ``info`` is stacked per key:
     keys in order of first appearance, each with the shape its first run gives it; runs
     that lack a key (or give it another shape) get NaN there; values that are not numbers
@@ -238,18 +280,24 @@ class PerRun:
         self.runs = [self.factory() for _ in range(int(n))]
         for c in self.runs:
             c.reset()
+        self._takes_ref = accepts_ref(self.runs[0].update)
 
-    def update(self, t: float, x: np.ndarray, omega: np.ndarray) -> BatchCommand:
+    def update(self, t: float, x: np.ndarray, omega: np.ndarray,
+               ref: np.ndarray | None = None) -> BatchCommand:
         """One control step of every run; shapes and units as :meth:`Controller.update`."""
         x, omega = batch_inputs(x, omega)
         n = len(x)
+        ref = batch_ref(ref, n)
         if n != len(self.runs):
             raise ValueError(f"PerRun: {n} rows but {len(self.runs)} runs (call reset({n}))")
         w = np.full((n, 4), np.nan)
         sat = np.zeros(n, dtype=bool)
         infos: list[Mapping[str, Any]] = []
         for i, c in enumerate(self.runs):
-            cmd = c.update(t, x[i].copy(), omega[i].copy())
+            if ref is not None and self._takes_ref:
+                cmd = c.update(t, x[i].copy(), omega[i].copy(), ref=ref[i].copy())
+            else:
+                cmd = c.update(t, x[i].copy(), omega[i].copy())
             wi = np.asarray(cmd.omega, dtype=float)
             if wi.shape == (4,):
                 w[i] = wi

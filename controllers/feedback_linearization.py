@@ -8,9 +8,10 @@ coupling (e.g. ``theta_dot psi_dot (Iy - Iz) / Ix``) and the gyroscopic terms wi
 .. math::
 
     \\tau_i = I_i \\left(v_i - a_i(x, \\Omega)\\right), \\qquad
-    v_i = -k_{p,i}\\, q_i - k_{d,i}\\, \\dot q_i ,
+    v_i = -k_{p,i}\\, e_i - k_{d,i}\\, \\dot e_i ,
 
-so that, on that model and without saturation, every axis follows the designed linear
+with the tracking error ``e = q - q_ref`` (``e = q`` for regulation; no reference
+acceleration is fed forward), so that, on that model and without saturation, every axis follows the designed linear
 error dynamics ``q_ddot + kd q_dot + kp q = 0`` (natural frequency sqrt(kp), damping
 kd / (2 sqrt(kp))). ``a`` is taken from :func:`quadrig_mj.plant.analytic.seed_accel` minus the
 rotor torques, so the cancelled terms are exactly the model's.
@@ -45,6 +46,7 @@ from quadrig_mj.plant.analytic import LumpedParams, seed_accel, seed_torques
 
 from ._config import checked
 from .allocation import TorqueController
+from .base import tracking_error
 
 AXES = ("phi", "theta", "psi")
 
@@ -85,10 +87,12 @@ class FeedbackLinearizationController(TorqueController):
         self.kp = np.array([c[f"kp_{a}"] for a in AXES])
         self.kd = np.array([c[f"kd_{a}"] for a in AXES])
 
-    def torques(self, t: float, x: np.ndarray,
-                omega: np.ndarray) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-        """``tau = I (v - a(x, Omega))`` (N, 3) [N m] for ``x`` (N, 6), ``omega`` (N, 4)."""
-        v = -self.kp * x[:, :3] - self.kd * x[:, 3:]
+    def torques(self, t: float, x: np.ndarray, omega: np.ndarray,
+                ref: np.ndarray | None = None) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """``tau = I (v - a(x, Omega))`` (N, 3) [N m] for ``x`` (N, 6), ``omega`` (N, 4);
+        ``v`` is the PD law on the tracking error ``x - ref`` (None: zero)."""
+        e = tracking_error(x, ref)
+        v = -self.kp * e[:, :3] - self.kd * e[:, 3:]
         tau = self.inertia * (v - drift_accel(self.model, x, omega))
         return tau, {"v_phi": v[:, 0].copy(), "v_theta": v[:, 1].copy(),
                      "v_psi": v[:, 2].copy()}

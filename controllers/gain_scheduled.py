@@ -54,7 +54,7 @@ import scipy.linalg
 from quadrig_mj.plant.analytic import LumpedParams, seed_linearization
 from quadrig_mj.errors import QuadrigError
 
-from .base import BatchCommand, batch_inputs
+from .base import BatchCommand, batch_inputs, batch_ref, tracking_error
 from .lqr import LQRController, row_norm, row_sum_squares
 
 #: ``info['fallback']`` codes.
@@ -311,14 +311,19 @@ class GainScheduledController(LQRController):
         ric = A.T @ P + P @ A - PB @ PB.T / self.r + self.Q
         return P, float(np.linalg.norm(ric))
 
-    def update(self, t: float, x: np.ndarray, omega: np.ndarray) -> BatchCommand:
-        """Re-linearize and re-solve each run's CARE, then ``Omega = clip(Omega_ss - K x)``.
+    def update(self, t: float, x: np.ndarray, omega: np.ndarray,
+               ref: np.ndarray | None = None) -> BatchCommand:
+        """Re-linearize and re-solve each run's CARE, then ``Omega = clip(Omega_ss - K e)``.
+
+        The linearization is about the *measured* state and rotor speeds; the gain acts on
+        the tracking error ``e = x - ref`` (``ref`` (N, 6) [rad, rad/s], None: zero).
 
         ``x`` (N, 6) [rad, rad/s], ``omega`` (N, 4) measured rotor speeds [rad/s]; N must be
         the ``n`` of the last :meth:`reset`.
         """
         x, omega = batch_inputs(x, omega)
         n = len(x)
+        ref = batch_ref(ref, n)
         if n != self.n:
             raise ValueError(f"controller {self.name}: {n} rows but reset({self.n}) "
                              f"(call reset({n}) first)")
@@ -343,4 +348,4 @@ class GainScheduledController(LQRController):
                 "riccati_iterations": iters.astype(float),
                 "riccati_residual": res / self.q_norm,
                 "fallback": fallback.astype(float), "fallbacks": self.fallbacks.astype(float)}
-        return self._command(x, K, info)
+        return self._command(tracking_error(x, ref), K, info)

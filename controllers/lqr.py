@@ -3,7 +3,8 @@
 The plant model is ``x_dot = A x + B u`` from :func:`quadrig_mj.plant.analytic.hover_linearization`,
 with ``x = (phi, theta, psi, phi_dot, theta_dot, psi_dot)`` [rad, rad/s] and
 ``u = Delta Omega = Omega - Omega_ss`` [rad/s] (deviation of each rotor speed from hover).
-The control law is ``u = -K x`` with ``K = R^-1 B^T P`` and ``P`` the stabilizing solution of
+The control law is ``u = -K e`` with the tracking error ``e = x - x_ref`` (angles and rates;
+``e = x`` for regulation) and ``K = R^-1 B^T P`` and ``P`` the stabilizing solution of
 
 .. math::
 
@@ -35,7 +36,7 @@ from quadrig_mj.errors import QuadrigError
 
 from ._config import checked
 from .allocation import Allocator, rowwise_matvec
-from .base import BatchCommand, Controller, batch_inputs
+from .base import BatchCommand, Controller, batch_inputs, batch_ref, tracking_error
 
 
 def lqr(A: np.ndarray, B: np.ndarray, Q: np.ndarray,
@@ -120,7 +121,9 @@ class LQRController(Controller):
         info["tau_x"], info["tau_y"], info["tau_z"] = tau[:, 0], tau[:, 1], tau[:, 2]
         return BatchCommand(omega=omega, saturated=(omega != wish).any(axis=1), info=info)
 
-    def update(self, t: float, x: np.ndarray, omega: np.ndarray) -> BatchCommand:
-        """``Omega = clip(Omega_ss - K_hover x)`` for ``x`` (N, 6) [rad, rad/s] (see class)."""
+    def update(self, t: float, x: np.ndarray, omega: np.ndarray,
+               ref: np.ndarray | None = None) -> BatchCommand:
+        """``Omega = clip(Omega_ss - K_hover (x - ref))`` for ``x`` (N, 6) [rad, rad/s] and
+        the reference ``ref`` (N, 6) (None: zero) (see class)."""
         x, omega = batch_inputs(x, omega)
-        return self._command(x, self.K_hover, {})
+        return self._command(tracking_error(x, batch_ref(ref, len(x))), self.K_hover, {})

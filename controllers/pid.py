@@ -1,8 +1,8 @@
 """PID on the three angles with anti-windup, torques through the tilt-first allocation.
 
-Per axis ``i`` (phi, theta, psi), with error ``e_i = q_i`` (regulation to zero) [rad], its
-rate ``q_dot_i`` [rad/s] and integral ``z_i = int e_i dt`` [rad s], the controller asks for
-the angular acceleration ``a_i = -(kp_i e_i + ki_i z_i + kd_i q_dot_i)`` and the frame torque
+Per axis ``i`` (phi, theta, psi), with the tracking error ``e_i = q_i - q_ref,i`` (``q_i``
+for regulation) [rad], its rate ``e_dot_i = q_dot_i - q_dot_ref,i`` [rad/s] and integral
+``z_i = int e_i dt`` [rad s], the controller asks for the angular acceleration ``a_i = -(kp_i e_i + ki_i z_i + kd_i e_dot_i)`` and the frame torque
 ``tau_i = I_i a_i`` [N m] (``I`` = (Ix, Iy, Iz) of the controllers' model), which
 :class:`~quadrig_controllers.allocation.TorqueController` turns into rotor speeds. The gains
 are thus in plant-independent units: ``kp`` [1/s^2], ``ki`` [1/s^3], ``kd`` [1/s]; on a
@@ -37,7 +37,7 @@ from quadrig_mj.plant.analytic import LumpedParams
 
 from ._config import checked
 from .allocation import TorqueController
-from .base import BatchCommand, batch_inputs
+from .base import BatchCommand, batch_inputs, batch_ref, tracking_error
 
 AXES = ("phi", "theta", "psi")
 
@@ -76,18 +76,22 @@ class PIDController(TorqueController):
         self.grew = np.zeros(self.n)
         self.t_prev: float | None = None
 
-    def torques(self, t: float, x: np.ndarray,
-                omega: np.ndarray) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-        """PID torques (N, 3) [N m] from the current integrals (module doc)."""
-        a = -(self.kp * x[:, :3] + self.ki * self.z + self.kd * x[:, 3:])
+    def torques(self, t: float, x: np.ndarray, omega: np.ndarray,
+                ref: np.ndarray | None = None) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """PID torques (N, 3) [N m] on the tracking error ``x - ref`` from the current
+        integrals (module doc)."""
+        e = tracking_error(x, ref)
+        a = -(self.kp * e[:, :3] + self.ki * self.z + self.kd * e[:, 3:])
         return self.inertia * a, {"z_phi": self.z[:, 0].copy(), "z_theta": self.z[:, 1].copy(),
                                   "z_psi": self.z[:, 2].copy(), "integrating": self.grew.copy()}
 
-    def update(self, t: float, x: np.ndarray, omega: np.ndarray) -> BatchCommand:
+    def update(self, t: float, x: np.ndarray, omega: np.ndarray,
+               ref: np.ndarray | None = None) -> BatchCommand:
         x, omega = batch_inputs(x, omega)
         if len(x) != self.n:
             raise ValueError(f"controller {self.name}: {len(x)} rows but reset({self.n})")
-        e = x[:, :3]
+        ref = batch_ref(ref, len(x))
+        e = tracking_error(x, ref)[:, :3]
         if self.t_prev is not None and t > self.t_prev:
             grow = ~self.hold
             with np.errstate(invalid="ignore", over="ignore"):
@@ -97,7 +101,7 @@ class PIDController(TorqueController):
             self.grew = grow.sum(axis=1).astype(float)
         else:
             self.grew = np.zeros(self.n)
-        cmd = super().update(t, x, omega)
+        cmd = super().update(t, x, omega, ref)
         tilt_cut = cmd.info["tilt_scale"] < 1.0
         yaw_cut = tilt_cut | (cmd.info["yaw_clipped"] > 0)
         self.hold = np.stack([tilt_cut, tilt_cut, yaw_cut], axis=1)

@@ -1,6 +1,8 @@
 """Sliding-mode control (seed eqs. 2.11-2.13) with an optional boundary layer.
 
-Sliding variables ``s_i = q_dot_i + alpha_i q_i`` (rad/s) for q = (phi, theta, psi). With
+Sliding variables ``s_i = e_dot_i + alpha_i e_i`` (rad/s) on the tracking errors
+``e = q - q_ref`` of q = (phi, theta, psi) (``e = q`` for regulation; the reference's
+acceleration is not fed forward). With
 the seed's model ``q_ddot_i = a_i(x, Omega) + tau_i / I_i`` (drift ``a`` as in
 :func:`~quadrig_controllers.feedback_linearization.drift_accel`, gyroscopic terms with the
 measured rotor speeds) the controller asks for
@@ -44,6 +46,7 @@ from quadrig_mj.plant.analytic import LumpedParams
 
 from ._config import checked
 from .allocation import TorqueController
+from .base import tracking_error
 from .feedback_linearization import AXES, drift_accel
 
 
@@ -83,18 +86,20 @@ class SlidingModeController(TorqueController):
         return self.k / self.inertia
 
     def sliding_variables(self, x: np.ndarray) -> np.ndarray:
-        """s = q_dot + alpha q [rad/s]: (..., 3) for frame states ``x`` (..., 6)."""
+        """s = e_dot + alpha e [rad/s]: (..., 3) for errors (or states) ``x`` (..., 6)."""
         x = np.asarray(x, dtype=float)
         return x[..., 3:] + self.alpha * x[..., :3]
 
-    def torques(self, t: float, x: np.ndarray,
-                omega: np.ndarray) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-        """Sliding-mode torques (N, 3) [N m] for ``x`` (N, 6), ``omega`` (N, 4) (module doc)."""
-        s = self.sliding_variables(x)
+    def torques(self, t: float, x: np.ndarray, omega: np.ndarray,
+                ref: np.ndarray | None = None) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """Sliding-mode torques (N, 3) [N m] for ``x`` (N, 6), ``omega`` (N, 4) and the
+        reference ``ref`` (N, 6) (None: zero) (module doc)."""
+        e = tracking_error(x, ref)
+        s = self.sliding_variables(e)
         if self.boundary_layer > 0:
             sw = np.clip(s / self.boundary_layer, -1.0, 1.0)
         else:
             sw = np.sign(s)
-        tau = -self.inertia * (drift_accel(self.model, x, omega) + self.alpha * x[:, 3:]) \
+        tau = -self.inertia * (drift_accel(self.model, x, omega) + self.alpha * e[:, 3:]) \
             - self.k * sw
         return tau, {"s1": s[:, 0].copy(), "s2": s[:, 1].copy(), "s3": s[:, 2].copy()}

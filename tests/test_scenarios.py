@@ -9,8 +9,8 @@ import pytest
 
 from quadrig_mj import QuadrigError
 from quadrig_mj.plant.analytic import LumpedParams
-from quadrig_mj.sim.scenarios import (BUILTINS, builtin_path, controllers_model, load_file,
-                                  load_scenario)
+from quadrig_mj.sim.scenarios import (BUILTINS, REFERENCES, builtin_path, controllers_model,
+                                     load_file, load_scenario)
 
 GOOD = """\
 name = "mine"
@@ -34,6 +34,11 @@ def _write(tmp_path: Path, text: str) -> Path:
 
 def test_builtins_load_with_the_seed_initial_state() -> None:
     for name in BUILTINS:
+        if name in REFERENCES:  # reference tracking starts level (docs/references.md)
+            spec = load_scenario(name)
+            assert spec.scenario.initial_angles_rad == (0.0, 0.0, 0.0)
+            assert not spec.scenario.reference.is_zero
+            continue
         spec = load_scenario(name)
         assert spec.name == name
         assert spec.scenario.initial_angles_rad == (0.5, 0.3, -0.2)  # seed section 2.5

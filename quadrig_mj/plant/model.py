@@ -432,3 +432,17 @@ def load_nominal_params(path: str | os.PathLike[str] | None = None) -> RigParams
     if key not in _NOMINAL_CACHE:
         _NOMINAL_CACHE[key] = load_rig(p).params
     return _NOMINAL_CACHE[key]
+
+
+_RANGES_CACHE: dict[tuple[str, float], dict[str, tuple[float, float]]] = {}
+
+
+def load_nominal_joint_ranges(path: str | os.PathLike[str] | None = None
+                              ) -> dict[str, tuple[float, float]]:
+    """Joint ranges (lo, hi) [rad] of phi, theta, psi of the model at ``path`` (cached)."""
+    p = Path(path if path is not None else os.environ.get("QUADRIG_MODEL", DEFAULT_MODEL))
+    key = (str(p.resolve()), p.stat().st_mtime if p.exists() else 0.0)
+    if key not in _RANGES_CACHE:
+        rig = load_rig(p)
+        _RANGES_CACHE[key] = {n: rig.joint_range(n) for n in ("phi", "theta", "psi")}
+    return _RANGES_CACHE[key]

@@ -125,7 +125,8 @@ RESULT_SCHEMA = {
     },
 }
 
-#: The task is regulation: every run's attitude reference is zero (DESIGN.md, scoring).
+#: The reference of a regulation run (the ``*_ref_rad`` fields of a run come from its
+#: ``Run.ref``, the scenario's reference; docs/references.md).
 REFERENCE_RAD = (0.0, 0.0, 0.0)
 
 
@@ -509,8 +510,9 @@ class Instrument:
             for i, name in enumerate(("phi_rad", "theta_rad", "psi_rad", "phi_dot_rad_s",
                                       "theta_dot_rad_s", "psi_dot_rad_s")):
                 rows[name] = x[:, i]
-            for name, v in zip(("phi_ref_rad", "theta_ref_rad", "psi_ref_rad"), REFERENCE_RAD):
-                rows[name] = v
+            ref = run.ref[a:nb]
+            for i, name in enumerate(("phi_ref_rad", "theta_ref_rad", "psi_ref_rad")):
+                rows[name] = ref[:, i]
             om = run.omega[a:nb]
             rows["omega_rad_s"] = om
             rows["thrust_n"] = thrust_N(self._b, om, run.thrust_scale[a:nb])

@@ -38,7 +38,7 @@ import mujoco
 import mujoco.batch
 import numpy as np
 
-from quadrig_controllers.base import as_batch
+from quadrig_controllers.base import accepts_ref, as_batch
 from quadrig_mj.errors import QuadrigError
 from quadrig_mj.limits import MAX_LOOP_BYTES
 from quadrig_mj.plant.model import Rig
@@ -76,7 +76,9 @@ class Result:
     resolution), ``saturated[k]`` whether the controller's own or the rig's limits cut
     it. ``x_sensed[k], omega_sensed[k]`` are what the controller saw for command k and
     ``omega_out[k]`` what the motors got during sample k (``omega_cmd`` delayed by the
-    board); ``events`` lists (time [s], text) of faults starting and ending. With
+    board); ``ref[k]`` is the reference at ``t[k]`` (angles [rad], rates [rad/s]; zeros
+    for regulation, None only in results built by hand, meaning zero) and the tracking
+    error is ``x - ref``; ``events`` lists (time [s], text) of faults starting and ending. With
     ``keep="metrics"`` the sensed values, board output and info are not kept (None, {}).
     """
 
@@ -94,6 +96,12 @@ class Result:
     omega_sensed: np.ndarray | None = None
     omega_out: np.ndarray | None = None
     events: list[tuple[float, str]] = field(default_factory=list)
+    ref: np.ndarray | None = None
+
+    @property
+    def error(self) -> np.ndarray:
+        """Tracking error ``x - ref`` (state rows, 6 columns) [rad, rad/s]."""
+        return self.x if self.ref is None else self.x - self.ref
 
     @property
     def n(self) -> int:
@@ -111,7 +119,8 @@ class Run:
 
     ``t, x, omega`` (state rows), ``omega_cmd, saturated`` (command rows), ``info`` and
     ``thrust_scale`` (per state row, each rotor's remaining share of thrust) are filled up
-    to the current sample; ``qpos`` is the run's current MuJoCo ``qpos``.
+    to the current sample; ``ref`` (state rows, (phi, theta, psi) [rad] and their rates
+    [rad/s]) is the run's whole reference; ``qpos`` is the run's current MuJoCo ``qpos``.
     """
 
     def __init__(self, loop: "Loop", i: int, controller: Any) -> None:
@@ -133,6 +142,11 @@ class Run:
     def thrust_scale(self) -> np.ndarray:
         ts = self._loop.thrust_scale
         return np.broadcast_to(np.ones(4), (len(self.t), 4)) if ts is None else ts[:, self.i]
+
+    @property
+    def ref(self) -> np.ndarray:
+        r = self._loop.ref
+        return np.broadcast_to(np.zeros(6), (len(self.t), 6)) if r is None else r[:, self.i]
 
     @property
     def qpos(self) -> np.ndarray:
@@ -259,7 +273,8 @@ class Loop:
         self.n_steps = np.array([sc.control_steps() for sc in self.scenarios])
         N = int(self.n_steps.max())
         self.keep_full = keep == "full"
-        per_step = 8 * (15 + (14 if self.keep_full else 0) + 4)  # state, command, sensed, ...
+        tracking = not all(sc.reference.is_zero for sc in self.scenarios)
+        per_step = 8 * (15 + (14 if self.keep_full else 0) + 4 + (6 if tracking else 0))
         if (N + 1) * n * per_step > MAX_LOOP_BYTES:
             raise QuadrigError(f"{n} runs of {N} control steps need "
                                f"{(N + 1) * n * per_step / 2**30:.1f} GiB of histories, more "
@@ -314,6 +329,14 @@ class Loop:
         self.omega_cmd = np.full((N, n, 4), np.nan)
         self.saturated = np.zeros((N, n), dtype=bool)
         self.thrust_scale = np.ones((N + 1, n, 4)) if self.faults.has_rotor_faults else None
+        #: (N + 1, n, 6) each run's reference (angles [rad], rates [rad/s]) at every sample,
+        #: evaluated once here; None when every run regulates to zero (no reference).
+        self.ref: np.ndarray | None = None
+        if tracking:
+            self.ref = np.zeros((N + 1, n, 6))
+            for i, sc in enumerate(self.scenarios):
+                if not sc.reference.is_zero:
+                    self.ref[:, i] = sc.reference.evaluate(self.t)
         self.x_sensed = self.omega_sensed = self.omega_out = None
         if self.keep_full:
             self.x_sensed = np.full((N, n, 6), np.nan)
@@ -495,7 +518,8 @@ class Loop:
                       info={key: v[:n].copy() for key, v in (info or {}).items()},
                       status=self.status[i], message=self.message[i],
                       x_sensed=rows(self.x_sensed, n), omega_sensed=rows(self.omega_sensed, n),
-                      omega_out=rows(self.omega_out, n), events=list(self.faults.events[i]))
+                      omega_out=rows(self.omega_out, n), events=list(self.faults.events[i]),
+                      ref=(np.zeros((n + 1, 6)) if self.ref is None else rows(self.ref, n + 1)))
 
 
 class _Group:
@@ -509,6 +533,8 @@ class _Group:
             raise QuadrigError(str(e)) from None
         self.ids = np.array(ids)
         self.name = getattr(controller, "name", type(controller).__name__)
+        #: Whether ``update`` takes the reference (controllers written before it do not).
+        self.takes_ref = accepts_ref(self.ctrl.update)
         self.info: dict[str, np.ndarray] = {}
 
 
@@ -520,7 +546,10 @@ def run_batch(scenarios: Sequence[Scenario], controllers: Sequence[Any], *,
     divergence.
 
     Runs given the same controller object share it: it is reset for their number of runs
-    and called once per sample with their rows stacked. A controller with the batch
+    and called once per sample with their rows stacked. When some run of the loop has a
+    reference, controllers whose ``update`` accepts ``ref`` get it ((N, 6) rows, the
+    scenarios' references at this sample); otherwise (regulation) they are called with
+    ``update(t, x, omega)`` exactly as before references existed. A controller with the batch
     interface (:class:`quadrig_controllers.base.Controller`) is used as it is; any other
     object with ``update(t, x, omega) -> Command`` and ``reset()`` gets one copy per run.
     ``observers[i]`` watch run i. Runs whose plants differ in data layout (model file,
@@ -569,6 +598,7 @@ def _run_loop(scenarios: list[Scenario], controllers: list[Any], rigs: list[Rig 
     sat = np.zeros(loop.n, dtype=bool)
     watched = any(obs)
     whole = len(order) == 1  # one controller for every run: no row gathering
+    ref = loop.ref  # None: every run regulates to zero, controllers get no reference
     while not loop.done:
         k = loop.k
         t, xs, oms = loop.observe()
@@ -577,8 +607,13 @@ def _run_loop(scenarios: list[Scenario], controllers: list[Any], rigs: list[Rig 
             if not live.any():
                 continue
             try:
-                cmd = g.ctrl.update(t, xs, oms) if whole else g.ctrl.update(t, xs[g.ids],
-                                                                            oms[g.ids])
+                if ref is None or not g.takes_ref:
+                    cmd = g.ctrl.update(t, xs, oms) if whole else g.ctrl.update(t, xs[g.ids],
+                                                                                oms[g.ids])
+                else:
+                    rk = ref[k]
+                    cmd = (g.ctrl.update(t, xs, oms, rk) if whole
+                           else g.ctrl.update(t, xs[g.ids], oms[g.ids], rk[g.ids]))
                 gw = np.asarray(cmd.omega, dtype=float)
                 if gw.shape != (len(g.ids), 4):
                     raise ValueError(f"command of shape {gw.shape}, expected "

@@ -4,8 +4,10 @@ The run's arrays (:class:`quadrig_mj.sim.loop.Result`) are sampled at the contro
 frame state ``x = (phi, theta, psi, phi_dot, theta_dot, psi_dot)`` [rad, rad/s] at
 ``t = 0, dt, ..., T`` (T = the horizon, the scenario's ``duration_s``, unless the run
 stopped early) and the rotor-speed command ``Omega_cmd`` [rad/s], held constant over each
-control period (zero-order hold). Regulation is to zero, so the attitude error is
-``e = (phi, theta, psi)`` [rad].
+control period (zero-order hold). The attitude error is the tracking error
+``e = (phi, theta, psi) - (phi_ref, theta_ref, psi_ref)`` [rad] with the run's reference
+(``Result.ref``, docs/references.md); for regulation the reference is zero and ``e`` is the
+attitude itself.
 
 Definitions
 -----------
@@ -22,14 +24,18 @@ settling_time_s [s]
     Earliest sample time after which ``max_i |e_i| <= settle_tol_rad`` (0.01 rad) for the
     rest of the run; ``inf`` if the run ends outside the band.
 overshoot_pct [%]
-    Largest excursion of an angle past zero (to the side opposite its initial value),
-    relative to that angle's initial magnitude; axes starting at zero are left out.
+    Largest excursion of an angle's error past zero (to the side opposite its initial
+    error), relative to that initial error's magnitude; axes starting at zero error are left
+    out. With a reference, each step of an angle's reference (its
+    :class:`~quadrig_mj.sim.reference.Step` start times) starts a new segment measured the
+    same way from the error at the step; the largest over segments and axes counts. For a
+    step from rest this is the step response's overshoot.
 peak_rotor_speed_rad_s [rad/s]
     Largest measured rotor speed.
 saturation_time_s [s]
     Total time of the control periods in which a rotor limit cut the command.
 max_final_error_rad [rad]
-    ``max_i |e_i(T)|``, the largest angle at the end of the run.
+    ``max_i |e_i(T)|``, the largest angle error at the end of the run.
 """
 
 from __future__ import annotations
@@ -111,17 +117,35 @@ def settling_time(t: np.ndarray, e: np.ndarray, tol: float = SETTLE_TOL_RAD) -> 
     return float(t[k]) if k < len(t) else math.inf
 
 
-def overshoot_pct(e: np.ndarray) -> float:
-    """Largest excursion past zero relative to the initial magnitude [%] (see module doc)."""
+def overshoot_pct(e: np.ndarray, starts: list[list[int]] | None = None) -> float:
+    """Largest excursion past zero relative to the error at a segment's start [%] (see
+    module doc); ``starts[i]`` are the sample indices where axis i's segments start (besides
+    0), e.g. the steps of its reference."""
     e = np.asarray(e, dtype=float)
-    e0 = e[0]
     worst = 0.0
     for i in range(e.shape[1]):
-        if e0[i] == 0.0:
-            continue
-        past = np.max(-np.sign(e0[i]) * e[:, i])
-        worst = max(worst, float(past) / abs(float(e0[i])) * 100.0)
+        bounds = sorted({0, *(k for k in (starts[i] if starts else ()) if 0 < k < len(e))})
+        for a, b in zip(bounds, bounds[1:] + [len(e)]):
+            e0 = e[a, i]
+            if e0 == 0.0:
+                continue
+            past = np.max(-np.sign(e0) * e[a:b, i])
+            worst = max(worst, float(past) / abs(float(e0)) * 100.0)
     return worst
+
+
+def step_samples(result) -> list[list[int]] | None:
+    """Per axis, the first sample index at or after each start of a step of the run's
+    reference (None for regulation)."""
+    from quadrig_mj.sim.reference import ANGLES, Step
+
+    reference = getattr(result.scenario, "reference", None)
+    if reference is None or reference.is_zero:
+        return None
+    t = np.asarray(result.t, dtype=float)
+    eps = 1e-9 * max(1.0, float(t[-1]) if len(t) else 1.0)
+    return [[int(np.searchsorted(t, c.start_s - eps)) for c in getattr(reference, a)
+             if isinstance(c, Step)] for a in ANGLES]
 
 
 def compute(result, omega_hover_rad_s: float, settle_tol_rad: float = SETTLE_TOL_RAD
@@ -132,7 +156,8 @@ def compute(result, omega_hover_rad_s: float, settle_tol_rad: float = SETTLE_TOL
     ``effort_about_hover``).
     """
     t, x = result.t, result.x
-    e = x[:, :3]
+    ref = getattr(result, "ref", None)
+    e = x[:, :3] if ref is None else x[:, :3] - ref[:, :3]
     n = len(result.omega_cmd)
     dt = np.diff(t[:n + 1])
     return Metrics(
@@ -141,7 +166,7 @@ def compute(result, omega_hover_rad_s: float, settle_tol_rad: float = SETTLE_TOL
         effort_about_hover=held_integral(t[:n + 1],
                                          np.abs(result.omega_cmd - omega_hover_rad_s)),
         settling_time_s=settling_time(t, e, settle_tol_rad),
-        overshoot_pct=overshoot_pct(e),
+        overshoot_pct=overshoot_pct(e, step_samples(result)),
         peak_rotor_speed_rad_s=float(np.max(result.omega)),
         saturation_time_s=float(dt @ result.saturated.astype(float)) if n else 0.0,
         max_final_error_rad=float(np.max(np.abs(e[-1]))),

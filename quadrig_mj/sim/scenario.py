@@ -24,11 +24,14 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
+
 from quadrig_mj.errors import QuadrigError
 from quadrig_mj.limits import check_horizon
 from quadrig_mj.plant.model import Perturbation, Rig, load_rig
 from quadrig_mj.sim.faults import Fault, Recovery, RotorFault, SensorDropout, TorqueDisturbance
 from quadrig_mj.sim.hardware import HardwareConfig
+from quadrig_mj.sim.reference import Reference
 
 #: Exit statuses of a run.
 OK, DIVERGED, LIMIT_HIT, SATURATED = "ok", "diverged", "limit-hit", "saturated"
@@ -51,6 +54,10 @@ class Scenario:
     run or "hold" the frame), ``max_saturation_s`` [s] ends a run whose command stays cut
     by the limits that long (``None``: never), ``seed`` seeds the run's own random
     generator (sensor noise), ``recovery`` decides whether a run recovered.
+
+    ``reference`` is what the angles should follow (:class:`~quadrig_mj.sim.reference.Reference`;
+    the default, zero, is regulation to level); it must stay inside the joint ranges over the
+    horizon (:meth:`check_initial_angles`).
     """
 
     name: str = "nominal"
@@ -69,6 +76,7 @@ class Scenario:
     max_saturation_s: float | None = None
     seed: int = 0
     recovery: Recovery = field(default_factory=Recovery)
+    reference: Reference = field(default_factory=Reference)
 
     def __post_init__(self) -> None:
         def finite_pos(name: str, v: Any) -> None:
@@ -96,6 +104,9 @@ class Scenario:
         if not isinstance(self.recovery, Recovery):
             raise QuadrigError(f"scenario {self.name}: recovery = {self.recovery!r} must be a "
                                "Recovery")
+        if not isinstance(self.reference, Reference):
+            raise QuadrigError(f"scenario {self.name}: reference = {self.reference!r} must be "
+                               "a Reference")
         if not isinstance(self.faults, tuple):
             raise QuadrigError(f"scenario {self.name}: faults = {self.faults!r} must be a tuple")
         for f in self.faults:
@@ -151,12 +162,25 @@ class Scenario:
         return rig
 
     def check_initial_angles(self, rig: Rig) -> None:
-        """The initial attitude must lie strictly inside ``rig``'s joint ranges."""
+        """The initial attitude, and the reference at every sample time, must lie strictly
+        inside ``rig``'s joint ranges."""
+        ranges = {name: rig.joint_range(name) for name in ("phi", "theta", "psi")}
         for name, a in zip(("phi", "theta", "psi"), self.initial_angles_rad):
-            lo, hi = rig.joint_range(name)
+            lo, hi = ranges[name]
             if not (lo < a < hi):
                 raise QuadrigError(f"scenario {self.name}: initial {name} = {a} rad is outside "
                                    f"the joint range ({lo:.4f}, {hi:.4f}) rad")
+        self.check_reference(ranges)
+
+    def sample_times(self) -> np.ndarray:
+        """The control sample times 0, dt, ..., duration_s [s] (the state rows of a run)."""
+        return np.arange(self.control_steps() + 1) * self.control_period_s
+
+    def check_reference(self, ranges: dict[str, tuple[float, float]]) -> None:
+        """The reference strictly inside ``ranges`` (name -> (lo, hi) [rad]) at every
+        sample time of the horizon."""
+        if not self.reference.is_zero:
+            self.reference.check_inside(f"scenario {self.name}", self.sample_times(), ranges)
 
     @property
     def plant_key(self) -> tuple:

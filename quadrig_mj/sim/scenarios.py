@@ -27,7 +27,8 @@ A scenario file holds everything that defines a run except (optionally) the cont
 Hardware realism and faults (all optional, default: the paper's ideal rig; units, defaults
 and sources in docs/hardware.md): ``[hardware]`` (sensor and board models), ``[[faults]]``
 (``kind = "rotor" | "dropout" | "torque"``), ``[recovery]``, ``stops = "end" | "hold"``,
-``max_saturation_s``, ``seed``. ``extends = "realistic"`` (a built-in or a path) starts
+``max_saturation_s``, ``seed``. ``[reference]`` (per-angle steps, ramps, sinusoids and
+CSV tables the angles should follow; docs/references.md). ``extends = "realistic"`` (a built-in or a path) starts
 from another scenario file, whose tables this file's keys override.
 
 Every key is checked: an unknown key, a wrong type, a non-finite number or a duration that
@@ -53,7 +54,8 @@ from quadrig_mj.plant.analytic import LumpedParams
 from quadrig_mj.errors import QuadrigError
 from quadrig_mj.limits import MAX_EXTENDS_DEPTH, MAX_SCENARIO_BYTES, MAX_TOML_DEPTH, check_horizon
 from quadrig_mj.sim.faults import REALISM_KEYS, realism_from_tables
-from quadrig_mj.plant.model import Perturbation, load_nominal_params
+from quadrig_mj.plant.model import Perturbation, load_nominal_joint_ranges, load_nominal_params
+from quadrig_mj.sim.reference import Reference, parse_reference
 from quadrig_mj.resources import SCENARIOS, package_dir
 from quadrig_mj.sim.scenario import Scenario
 
@@ -63,10 +65,12 @@ SCENARIO_DIR = package_dir(SCENARIOS)
 PAPER = ("nominal", "uncertain")
 #: Hardware realism (docs/hardware.md) and the fault scenarios built on it.
 REALISTIC, FAULTS = "realistic", ("rotor_loss", "sensor_dropout", "torque_step", "stops")
-BUILTINS = PAPER + (REALISTIC,) + FAULTS
+#: Reference tracking in the spirit of the Quanser 3 DOF Hover labs (docs/references.md).
+REFERENCES = ("yaw_step", "pitch_step", "roll_step", "yaw_sweep")
+BUILTINS = PAPER + (REALISTIC,) + FAULTS + REFERENCES
 
 _TOP = {"name", "description", "duration_s", "timestep_s", "control_period_s", "motor_lag",
-        "model", "initial", "plant", "controller"} | REALISM_KEYS
+        "model", "initial", "plant", "controller", "reference"} | REALISM_KEYS
 _INITIAL = {"angles_rad", "rates_rad_s"}
 _PLANT = {"inertia", "jp", "b", "d"}
 _CONTROLLER = {"name", "config"}
@@ -99,6 +103,7 @@ class ScenarioSpec:
             changes["duration_s"] = float(duration_s)
         sc = dataclasses.replace(self.scenario, **changes)
         check_timing(sc)
+        sc.check_reference(load_nominal_joint_ranges(sc.model_path))
         return dataclasses.replace(self, scenario=sc)
 
 
@@ -109,7 +114,7 @@ def builtin_path(name: str) -> Path:
 def load_scenario(name_or_path: str | Path) -> ScenarioSpec:
     """A built-in scenario by name (``nominal``, ``uncertain``) or a TOML file by path."""
     s = str(name_or_path)
-    if s in BUILTINS:
+    if s in BUILTINS or (s.isidentifier() and builtin_path(s).is_file()):
         return load_file(builtin_path(s))
     p = Path(s)
     if p.suffix != ".toml" and not p.exists():
@@ -244,12 +249,15 @@ def parse_scenario(data: Mapping[str, Any], *, source: str = "<scenario>",
                                   positive=True) or (1.0, 1.0, 1.0)}
     for k in ("jp", "b", "d"):
         factors[k] = _positive(plant, k, where, required=False, prefix="plant.") or 1.0
+    reference = (parse_reference(data["reference"], where, base_dir) if "reference" in data
+                 else Reference())
     scenario = Scenario(name=name, initial_angles_rad=angles, initial_rates_rad_s=rates,
                         duration_s=duration, timestep_s=timestep, control_period_s=period,
                         perturbation=Perturbation(**factors), motor_lag=motor_lag,
-                        model_path=model_path, description=description,
+                        model_path=model_path, description=description, reference=reference,
                         **realism_from_tables(dict(data), where))
     check_timing(scenario)
+    scenario.check_reference(load_nominal_joint_ranges(scenario.model_path))
     controller, config = None, {}
     if "controller" in data:
         ctl = _table(data, "controller", where, required=True)
