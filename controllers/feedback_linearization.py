@@ -11,8 +11,8 @@ coupling (e.g. ``theta_dot psi_dot (Iy - Iz) / Ix``) and the gyroscopic terms wi
     v_i = -k_{p,i}\\, e_i - k_{d,i}\\, \\dot e_i ,
 
 with the tracking error ``e = q - q_ref`` (``e = q`` for regulation; no reference
-acceleration is fed forward), so that, on that model and without saturation, every axis follows the designed linear
-error dynamics ``q_ddot + kd q_dot + kp q = 0`` (natural frequency sqrt(kp), damping
+acceleration is fed forward), so that, on that model and without saturation, every axis
+follows the designed linear error dynamics ``e_ddot + kd e_dot + kp e = 0`` (natural frequency sqrt(kp), damping
 kd / (2 sqrt(kp))). ``a`` is taken from :func:`quadrig_mj.plant.analytic.seed_accel` minus the
 rotor torques, so the cancelled terms are exactly the model's.
 

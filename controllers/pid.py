@@ -2,7 +2,8 @@
 
 Per axis ``i`` (phi, theta, psi), with the tracking error ``e_i = q_i - q_ref,i`` (``q_i``
 for regulation) [rad], its rate ``e_dot_i = q_dot_i - q_dot_ref,i`` [rad/s] and integral
-``z_i = int e_i dt`` [rad s], the controller asks for the angular acceleration ``a_i = -(kp_i e_i + ki_i z_i + kd_i e_dot_i)`` and the frame torque
+``z_i = int e_i dt`` [rad s], the controller asks for the angular acceleration
+``a_i = -(kp_i e_i + ki_i z_i + kd_i e_dot_i)`` and the frame torque
 ``tau_i = I_i a_i`` [N m] (``I`` = (Ix, Iy, Iz) of the controllers' model), which
 :class:`~quadrig_controllers.allocation.TorqueController` turns into rotor speeds. The gains
 are thus in plant-independent units: ``kp`` [1/s^2], ``ki`` [1/s^3], ``kd`` [1/s]; on a

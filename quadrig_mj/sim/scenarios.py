@@ -28,8 +28,8 @@ Hardware realism and faults (all optional, default: the paper's ideal rig; units
 and sources in docs/hardware.md): ``[hardware]`` (sensor and board models), ``[[faults]]``
 (``kind = "rotor" | "dropout" | "torque"``), ``[recovery]``, ``stops = "end" | "hold"``,
 ``max_saturation_s``, ``seed``. ``[reference]`` (per-angle steps, ramps, sinusoids and
-CSV tables the angles should follow; docs/references.md). ``extends = "realistic"`` (a built-in or a path) starts
-from another scenario file, whose tables this file's keys override.
+CSV tables the angles should follow; docs/references.md). ``extends = "realistic"`` (a
+built-in or a path) starts from another scenario file, whose tables this file's keys override.
 
 Every key is checked: an unknown key, a wrong type, a non-finite number or a duration that
 is not positive raises :class:`QuadrigError` naming the key and the value. The controllers
