@@ -39,7 +39,10 @@ the input checks. The wrappers only translate to their libraries' types.
   rotors' drag torque (0.24 N m over 2 pi on 0.013 kg m^2) gives 15 rad/s plus 7.4 rad/s
   from the propellers' own angular momentum; 50 rad/s leaves twice that as margin for the
   rate estimate's noise, so the clip only acts on a diverged state.
-* **Reward**: ``-|(phi, theta, psi)|`` [rad] of the true state (regulation to level).
+* **Reward**: ``-|(phi, theta, psi) - reference|`` [rad] of the true state: regulation to
+  level, or tracking of the scenario's ``[reference]`` (``docs/references.md``). With a
+  reference, observations 0..5 are the sensed tracking errors (sensed angles and rates
+  minus the reference's), their angle bounds widened to +/- each joint range's width.
 * **Episode**: starts at hover speed at angles drawn uniformly within
   ``+/-max_initial_angle_rad`` (rates zero), each episode with a fresh sensor-noise seed,
   both from the generator the wrapper passes to :meth:`RigTask.reset`; it is *truncated*
@@ -106,9 +109,13 @@ class RigTask:
         p = rig.params
         self.omega_min, self.omega_max = float(p.omega_min), float(p.omega_max)
         self.omega_hover = float(p.omega_hover)
-        self.obs_low = np.concatenate([lims[:, 0], np.full(3, -RATE_BOUND_RAD_S),
+        # Angles are tracking errors when the scenario has a reference: any angle minus any
+        # reference inside the joint range lies within twice the range's half-widths.
+        span = (lims[:, 1] - lims[:, 0]) if not self.scenario.reference.is_zero else None
+        a_lo, a_hi = (lims[:, 0], lims[:, 1]) if span is None else (-span, span)
+        self.obs_low = np.concatenate([a_lo, np.full(3, -RATE_BOUND_RAD_S),
                                        np.full(4, self.omega_min)])
-        self.obs_high = np.concatenate([lims[:, 1], np.full(3, RATE_BOUND_RAD_S),
+        self.obs_high = np.concatenate([a_hi, np.full(3, RATE_BOUND_RAD_S),
                                         np.full(4, self.omega_max)])
         self.loop: Loop | None = None
         self.status: str | None = None
@@ -164,7 +171,8 @@ class RigTask:
             raise QuadrigError("the episode has ended (or never started): call reset()")
         loop.act(w[None, :], np.zeros(1, dtype=bool))
         obs = self.observe()
-        reward = -float(np.linalg.norm(loop.qpos[0, self.rig.angle_qpos]))
+        err = loop.qpos[0, self.rig.angle_qpos] - self._ref_now()[:3]
+        reward = -float(np.linalg.norm(err))
         if not loop.done:
             return obs, reward, False, False
         self.status, self.message = loop.status[0], loop.message[0]
@@ -175,8 +183,14 @@ class RigTask:
         """What the sensors give now, clipped into :attr:`obs_low`, :attr:`obs_high`."""
         assert self.loop is not None
         _, xs, om = self.loop.observe(fresh=True)
-        obs = np.concatenate([xs[0], om[0]]).astype(float)
+        obs = np.concatenate([xs[0] - self._ref_now(), om[0]]).astype(float)
         return np.clip(obs, self.obs_low, self.obs_high)
+
+    def _ref_now(self) -> np.ndarray:
+        """The scenario's reference at the loop's current sample (angles, rates): zeros
+        for regulation."""
+        ref = self.loop.ref if self.loop is not None else None
+        return np.zeros(6) if ref is None else ref[min(self.loop.k, len(ref) - 1), 0]
 
 
 def make_task(scenario: str | os.PathLike[str] = "nominal", *,

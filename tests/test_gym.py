@@ -93,3 +93,18 @@ def test_bad_actions_refused():
             env.step(bad)
     with pytest.raises(QuadrigError, match="control_timestep_s"):
         gymnasium.make(ENV_ID, control_timestep_s=0.0015)
+
+
+def test_reference_scenario_rewards_tracking():
+    """With a reference (yaw_step: 30 deg), the observation is the tracking error and the
+    reward its norm: at the start, psi = 0 reads as a -30 deg yaw error."""
+    import math
+
+    import gymnasium as gym
+
+    env = gym.make("quadrig/Rig-v0", scenario="yaw_step", max_initial_angle_rad=0.0)
+    obs, _ = env.reset(seed=0)
+    assert obs[2] == pytest.approx(-math.radians(30.0), abs=1e-12)
+    obs, reward, *_ = env.step(np.zeros(4))
+    assert reward == pytest.approx(-math.radians(30.0), abs=1e-3)
+    env.close()
