@@ -141,25 +141,34 @@ def test_signalled_sweep_leaves_no_process_and_closes_its_pipe(tmp_path, sig):
     assert not out.exists() or not list(out.iterdir())  # nothing written, nothing partial
 
 
+def terminate_when(cmd: list[str], cwd: Path, ready, what: str,
+                   settle_s: float) -> tuple[int, str]:
+    """Start ``cmd``, wait until ``ready()``, then ``settle_s``, send SIGTERM; returns the
+    exit status and stderr (the process is killed if it outlives the test)."""
+    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=ENV, cwd=cwd)
+    try:
+        wait_for(ready, 60, what)
+        time.sleep(settle_s)
+        p.send_signal(signal.SIGTERM)
+        _, err = p.communicate(timeout=20)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.communicate()
+    return p.returncode, err.decode()
+
+
 @pytest.fixture(scope="module")
 def interrupted_run(tmp_path_factory):
     """A ``quadrig run`` of 600 s terminated (SIGTERM) a moment after it started."""
     d = tmp_path_factory.mktemp("run")
     rec = d / "run.mcap"
-    p = subprocess.Popen([QUADRIG, "run", "--controller", "lqr", "--duration", "600",
-                          "--out", str(rec)], stdout=subprocess.PIPE,
-                         stderr=subprocess.PIPE, env=ENV, cwd=d)
-    try:
-        # the header is written when the loop starts; let a few chunks be flushed
-        wait_for(lambda: rec.exists() and rec.stat().st_size > 0, 60, "the recording")
-        time.sleep(1.0)
-        p.send_signal(signal.SIGTERM)
-        out, err = p.communicate(timeout=20)
-    finally:
-        if p.poll() is None:
-            p.kill()
-            p.communicate()
-    return d, rec, p.returncode, err.decode()
+    # the header is written when the loop starts; let a few chunks be flushed
+    rc, err = terminate_when([QUADRIG, "run", "--controller", "lqr", "--duration", "600",
+                              "--out", str(rec)], d,
+                             lambda: rec.exists() and rec.stat().st_size > 0,
+                             "the recording", settle_s=1.0)
+    return d, rec, rc, err
 
 
 def test_sigterm_during_run_finalizes_the_recording(interrupted_run):
@@ -176,21 +185,12 @@ def test_sigterm_during_run_finalizes_the_recording(interrupted_run):
 def test_sigterm_during_render_leaves_no_partial_file(interrupted_run, tmp_path):
     _, rec, _, _ = interrupted_run
     video = tmp_path / "video.mp4"
-    p = subprocess.Popen([QUADRIG, "render", str(rec), "-o", str(video), "--size", "320x180"],
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=ENV,
-                         cwd=tmp_path)
-    try:
-        wait_for(lambda: list(tmp_path.glob(".video.mp4.*.partial")), 60,
-                 "the video's temporary file")
-        time.sleep(0.5)
-        p.send_signal(signal.SIGTERM)
-        out, err = p.communicate(timeout=20)
-    finally:
-        if p.poll() is None:
-            p.kill()
-            p.communicate()
-    assert p.returncode == 128 + signal.SIGTERM, err
-    assert err.decode().splitlines() == ["quadrig: terminated"], err
+    rc, err = terminate_when([QUADRIG, "render", str(rec), "-o", str(video), "--size",
+                              "320x180"], tmp_path,
+                             lambda: list(tmp_path.glob(".video.mp4.*.partial")),
+                             "the video's temporary file", settle_s=0.5)
+    assert rc == 128 + signal.SIGTERM, err
+    assert err.splitlines() == ["quadrig: terminated"], err
     assert list(tmp_path.iterdir()) == []  # neither the video nor its temporary file
 
 
