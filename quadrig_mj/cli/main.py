@@ -45,7 +45,7 @@ def build_parser() -> argparse.ArgumentParser:
     from quadrig_mj import __version__
 
     parser = _Parser(prog="quadrig", description="MuJoCo simulation of the 3-DOF quadrotor "
-                     "gimbal rig and its four controllers.")
+                     "gimbal rig and its controllers (the seed's four, a PID, your own).")
     parser.add_argument("--version", action="version", version=f"quadrig {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
