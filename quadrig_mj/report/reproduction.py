@@ -396,7 +396,7 @@ def write_report(outputs: Mapping[tuple[str, str], RunOutput], out_dir: Path) ->
     for t in TABLES:
         md += _scenario_lines(t.scenario)
     md += ["",
-           "Metrics (`quadrig_mj/metrics.py`), over the whole horizon, sampled every control "
+           "Metrics (`quadrig_mj/sim/metrics.py`), over the whole horizon, sampled every control "
            "period, attitude error e = (φ, θ, ψ) [rad] (regulation to zero):", "",
            "- **ITSE** = ∫ t·eᵀe dt [rad² s²];",
            "- **effort** = ∫ Σᵢ|Ωᵢ| dt [rad] over the commanded rotor speeds: the seed's "
@@ -406,7 +406,7 @@ def write_report(outputs: Mapping[tuple[str, str], RunOutput], out_dir: Path) ->
            f"- settling time: from when max|eᵢ| stays within {SETTLE_TOL_RAD:g} rad; "
            "overshoot: largest excursion past zero relative to the initial angle; time in "
            "saturation: control periods in which a rotor limit cut the command.", "",
-           "Tuning (`quadrig tune CONTROLLER`, `quadrig_mj/tuning.py`): each controller's "
+           "Tuning (`quadrig tune CONTROLLER`, `quadrig_mj/studies/tuning.py`): each controller's "
            "tunable parameters searched for minimum ITSE on `nominal` only (as the seed "
            "tunes on the accurate model and then shows the same controllers on the "
            "uncertain plant), under the rotor limits of the MJCF; deterministic grid and "
@@ -621,7 +621,7 @@ def discussion(outputs: Mapping[tuple[str, str], RunOutput],
         "- **Tuning.** The seed tuned sliding mode by a grid over α and K and says every "
         "controller was tuned for least ITSE, without ranges, weights or limits. quadrig's "
         "search is deterministic and bounded (ranges: the controllers' `tunable`; budgets: "
-        "`quadrig_mj/tuning.py`)"
+        "`quadrig_mj/studies/tuning.py`)"
         + (f"; {', '.join(bounds)} ended with a parameter at an end of its range (†)"
            if bounds else "")
         + (f"; the search for {', '.join(budget)} stopped on its run budget, not on its "
