@@ -127,7 +127,11 @@ def test_same_table_for_any_worker_count():
     # Shuffled input, same table (rows are ordered by job id, tasks planned from the jobs).
     shuffled = sweep.run_sweep(jobs[::-1], workers=2, factory=factory, progress=False)
     assert shuffled.rows == one.rows
-    assert len(sweep.plan_tasks(jobs)) > 1  # the two-worker run really was split
+    assert len(sweep.plan_tasks(jobs, tasks=2 * 2)) > 1  # the two-worker run really was split
+    # one worker: two tasks; any other cut (here one run a task) gives the same rows
+    assert len(sweep.plan_tasks(jobs, tasks=2)) == 2
+    rows = [r for t in sweep.plan_tasks(jobs, tasks=12) for r in sweep.run_task(t, factory)]
+    assert sorted(rows, key=lambda r: r["job_id"]) == one.rows
 
 
 def _plants(jobs):

@@ -11,9 +11,10 @@ the same loop as ``quadrig run``'s, so a job gets the same status, trajectory an
 as the same run alone. Each worker compiles a plant once per distinct perturbation
 (tasks are plant-major, so the controllers of a Monte-Carlo sweep share it).
 
-Determinism: task composition depends only on the job list, never on the number of
-workers or the scheduler, and a run's numbers never depend on the other runs of its loop,
-so any worker count gives the same table.
+Determinism: a run's numbers never depend on the other runs of its loop, so however the
+jobs are cut into tasks (the cut follows the number of workers: a few tasks each, as large
+as memory allows, since a larger loop spreads the per-sample Python cost over more runs),
+any worker count and any scheduler give the same table.
 """
 
 from __future__ import annotations
@@ -51,8 +52,11 @@ from quadrig_mj.studies.tables import SweepTable
 MAX_BATCH = 256
 #: Memory one task's trajectory arrays may take [bytes].
 BATCH_MEMORY_BYTES = 256 * 2**20
-#: Tasks the planner aims for (load balance up to this many workers).
+#: Tasks the planner aims for when the number of workers is not known (Dask).
 TASKS_PER_GROUP = 8
+#: Tasks per local worker process: a few, for load balance, but no more, since a larger
+#: loop spreads the per-sample Python cost over more runs (docs/performance.md).
+TASKS_PER_WORKER = 2
 #: Bytes a run's histories take per control step with ``keep="metrics"`` (state 10 and
 #: command 4 floats, a flag, thrust shares when faults are on).
 _BYTES_PER_STEP = 8 * 19
@@ -204,13 +208,15 @@ def run_jobs(jobs: Sequence[Job], factory: ControllerFactory = default_factory,
     return rows
 
 
-def plan_tasks(jobs: Sequence[Job], max_batch: int = MAX_BATCH) -> list[Task]:
-    """Cut the job list (in order) into tasks; depends on the jobs only, never on workers.
+def plan_tasks(jobs: Sequence[Job], max_batch: int = MAX_BATCH,
+               tasks: int = TASKS_PER_GROUP) -> list[Task]:
+    """Cut the job list (in order) into tasks of consecutive jobs.
 
-    A task is ``max_batch`` consecutive jobs at most, fewer so that the jobs spread over
-    about :data:`TASKS_PER_GROUP` tasks (load balance) and a task's histories stay under
-    :data:`BATCH_MEMORY_BYTES`. Monte-Carlo job lists are plant-major, so a task holds the
-    same plants under every controller (compiled once).
+    A task is ``max_batch`` jobs at most, fewer so that the jobs spread over about ``tasks``
+    tasks (load balance) and a task's histories stay under :data:`BATCH_MEMORY_BYTES`.
+    Monte-Carlo job lists are plant-major, so a task holds the same plants under every
+    controller (compiled once). The cut changes only the time: a run's numbers never
+    depend on the other runs of its loop, so any cut gives the same table.
     """
     if not jobs:
         raise QuadrigError("the sweep has no runs")
@@ -221,7 +227,7 @@ def plan_tasks(jobs: Sequence[Job], max_batch: int = MAX_BATCH) -> list[Task]:
         raise QuadrigError(f"max_batch {max_batch!r} must be a whole number >= 1")
     steps = max(j.scenario.control_steps() for j in jobs)
     mem_cap = max(1, BATCH_MEMORY_BYTES // ((steps + 1) * _BYTES_PER_STEP))
-    size = max(1, min(max_batch, mem_cap, math.ceil(len(jobs) / TASKS_PER_GROUP)))
+    size = max(1, min(max_batch, mem_cap, math.ceil(len(jobs) / max(1, tasks))))
     return [Task(task_id=i, jobs=tuple(jobs[s:s + size]))
             for i, s in enumerate(range(0, len(jobs), size))]
 
@@ -267,11 +273,12 @@ def run_sweep(jobs: Sequence[Job], *, workers: int | None = None, scheduler: str
     """
     jobs = sorted(jobs, key=lambda j: j.job_id)
     validate_jobs(jobs)
-    tasks = plan_tasks(jobs, max_batch)
     if workers is None:
         workers = default_workers()
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise QuadrigError(f"workers {workers!r} must be a whole number >= 1")
+    tasks = plan_tasks(jobs, max_batch,
+                       TASKS_PER_GROUP if scheduler is not None else TASKS_PER_WORKER * workers)
     if progress is None:
         progress = sys.stderr.isatty()
     bar = _progress(len(jobs), progress)
