@@ -108,3 +108,66 @@ def test_process_exit_code_is_2(tmp_path: Path) -> None:
     assert r.returncode == 2
     assert r.stdout == ""
     assert r.stderr.count("\n") == 1 and "duration_s = -2.0" in r.stderr
+
+
+def test_ok_but_mostly_saturated_run_is_flagged(tmp_path, capsys) -> None:
+    """A run that ends ok but spent more than SATURATED_SHARE_WARN of its samples saturated
+    prints a warning line, has it in --json and in the MCAP's result metadata; a run that
+    is rarely saturated has none."""
+    from quadrig_mj.recording.reader import load_recording
+    from quadrig_mj.sim.metrics import SATURATED_SHARE_WARN
+
+    args = ["--controller", "feedback-linearization", "--initial", "0.6", "0.6", "0",
+            "--duration", "0.1"]
+    obj = _json_run(capsys, *args, "--no-record")
+    assert obj["status"] == "ok" and obj["saturated_share"] > SATURATED_SHARE_WARN
+    assert len(obj["warnings"]) == 1 and "saturated" in obj["warnings"][0]
+    assert obj["units"]["saturated_share"] == "1"
+    path = tmp_path / "sat.mcap"
+    assert main(["run", *args, "-o", str(path)]) == 0
+    out = capsys.readouterr().out
+    warn = [ln for ln in out.splitlines() if ln.startswith("warning: ")]
+    assert warn == [f"warning: {obj['warnings'][0]}"]
+    rec = load_recording(path)
+    assert rec.result["warnings"] == obj["warnings"]
+    assert rec.result["metrics"]["saturated_share"] == obj["saturated_share"]
+
+    calm = _json_run(capsys, "--controller", "lqr", "--duration", "0.5", "--no-record")
+    assert calm["status"] == "ok" and calm["saturated_share"] <= SATURATED_SHARE_WARN
+    assert calm["warnings"] == []
+
+
+def test_recovered_only_for_scenarios_with_faults(tmp_path, capsys) -> None:
+    """"recovered" is printed (and non-null in --json) only when the scenario has faults."""
+    assert main(["run", "--controller", "lqr", "--duration", "0.5", "--no-record"]) == 0
+    assert "recovered" not in capsys.readouterr().out
+    assert _json_run(capsys, "--controller", "lqr", "--duration", "0.5",
+                     "--no-record")["recovered"] is None
+    p = tmp_path / "short_fault.toml"
+    p.write_text('extends = "rotor_loss"\nduration_s = 0.3\n[[faults]]\nkind = "rotor"\n'
+                 'rotor = 1\ntime_s = 0.1\nthrust_loss = 0.3\n[recovery]\nwindow_s = 0.1\n')
+    assert main(["run", "--controller", "lqr", "--scenario", str(p), "--no-record"]) == 0
+    assert any(ln.startswith("recovered ") for ln in capsys.readouterr().out.splitlines())
+    obj = _json_run(capsys, "--controller", "lqr", "--scenario", str(p), "--no-record")
+    assert isinstance(obj["recovered"], bool)
+
+
+def test_compare_prints_recovered_only_with_faults(tmp_path, capsys) -> None:
+    """compare --scenario: the recovered column (and a non-null JSON value) only for
+    scenarios with faults."""
+    calm = tmp_path / "calm.toml"
+    calm.write_text('extends = "nominal"\nduration_s = 0.3\n')
+    fault = tmp_path / "fault.toml"
+    fault.write_text('extends = "rotor_loss"\nduration_s = 0.3\n[[faults]]\nkind = "rotor"\n'
+                     'rotor = 1\ntime_s = 0.1\nthrust_loss = 0.3\n[recovery]\nwindow_s = 0.1\n')
+    base = ["compare", "--scenario", str(calm), "--scenario", str(fault),
+            "--controllers", "lqr", "--gains", "defaults", "--no-record"]
+    assert main([*base, "--json"]) == 0
+    rows = json.loads(capsys.readouterr().out)["scenarios"]
+    assert rows["calm"]["lqr"]["recovered"] is None
+    assert isinstance(rows["fault"]["lqr"]["recovered"], bool)
+    assert rows["calm"]["lqr"]["warnings"] == []
+    assert main(base) == 0
+    out = capsys.readouterr().out
+    calm_part, fault_part = out.split("scenario fault")
+    assert "recovered" not in calm_part and "recovered" in fault_part

@@ -99,3 +99,36 @@ def test_compute_on_a_result() -> None:
     assert m.status == "ok"
     j = m.json_dict()
     assert set(j) >= {"itse", "effort", "max_final_error_rad", "status"}
+
+
+def test_saturated_share_and_its_warning() -> None:
+    """saturated_share is the share of saturated command samples; a run ending ok with more
+    than SATURATED_SHARE_WARN of them gets one warning line, others none."""
+    t, e = _decode_for_share()
+    n = len(t) - 1
+    x = np.column_stack([e, np.zeros_like(e)])
+    cmd = np.full((n, 4), 230.0)
+    omega = np.vstack([cmd, cmd[-1]])
+    for k_sat, warned in ((0, False), (n // 5, False), (n // 5 + 1, True), (n, True)):
+        sat = np.zeros(n, dtype=bool)
+        sat[:k_sat] = True
+        r = Result(scenario=Scenario(duration_s=2.0), controller="test", t=t, x=x,
+                   omega=omega, omega_cmd=cmd, saturated=sat, info={}, status="ok")
+        m = metrics.compute(r, omega_hover_rad_s=225.0)
+        assert m.saturated_share == k_sat / n
+        assert 0.0 <= m.saturated_share <= 1.0
+        assert len(m.warnings) == int(warned)
+        if warned:
+            assert "saturated" in m.warnings[0] and "20%" in m.warnings[0]
+    assert metrics.SATURATED_SHARE_WARN == 0.2
+    assert metrics.UNITS["saturated_share"] == "1"
+    # a run that did not end ok says so in its status: no extra warning
+    assert metrics.warnings_from("saturated", {"saturated_share": 0.9}) == []
+    assert metrics.warnings_from("ok", {"saturated_share": 0.9})
+    assert metrics.warnings_from("ok", {}) == []  # older tables: unknown, no warning
+
+
+def _decode_for_share():
+    t = np.linspace(0.0, 2.0, 2001)
+    e = 0.5 * np.exp(-3.0 * t)[:, None] * np.ones((1, 3))
+    return t, e

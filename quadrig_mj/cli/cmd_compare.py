@@ -3,7 +3,9 @@
 With --scenario NAME (repeatable; faults = every fault scenario) it instead runs the
 controllers on those scenarios -- e.g. ``realistic`` and the fault scenarios of
 docs/hardware.md -- and prints, per controller, the exit status, ITSE, effort (and its %
-against LQR) and whether the run recovered; the runs are recorded like the report's.
+against LQR), whether the run recovered (scenarios with faults only) and a warning for a run
+that ends ok but saturated more than SATURATED_SHARE_WARN (0.2) of its time; the runs are
+recorded like the report's.
 
 Without --scenario it writes the analogs of the seed's Tables 2.1 and 2.2 (markdown
 and CSV, % differences against LQR, the paper's values in quoted columns -- empty for
@@ -129,7 +131,9 @@ def run_scenarios(args: argparse.Namespace, names: list[str], gains: str,
             m, r = o.metrics, o.result
             rows[c] = {"status": r.status, "message": r.message, "itse": m.itse,
                        "effort": m.effort, "effort_about_hover": m.effort_about_hover,
-                       "recovered": r.recovered, "horizon_s": m.horizon_s}
+                       "recovered": r.recovered if spec.scenario.faults else None,
+                       "horizon_s": m.horizon_s, "saturated_share": m.saturated_share,
+                       "warnings": m.warnings}
         ref = rows.get("lqr", {}).get("effort", math.nan)
         for row in rows.values():
             row["effort_vs_lqr_pct"] = ((row["effort"] - ref) / ref * 100.0
@@ -141,7 +145,7 @@ def run_scenarios(args: argparse.Namespace, names: list[str], gains: str,
         print(json.dumps({"gains": gains, "scenarios": clean,
                           "units": {"itse": "rad^2 s^2", "effort": "rad",
                                     "effort_about_hover": "rad", "horizon_s": "s",
-                                    "effort_vs_lqr_pct": "%"}}, allow_nan=False))
+                                    "effort_vs_lqr_pct": "%", "saturated_share": "1"}}, allow_nan=False))
         for note in notes:
             print(note, file=sys.stderr)
         return 0
@@ -150,14 +154,18 @@ def run_scenarios(args: argparse.Namespace, names: list[str], gains: str,
         print(f"scenario {spec.name}: {spec.scenario.description or '-'} ({gains} gains)")
         print(f"  {'controller':<24} {'status':<10} {'ITSE [rad^2 s^2]':>17} "
               f"{'effort [rad]':>13} {'vs LQR':>8} {'about hover [rad]':>18} "
-              f"{'horizon [s]':>11}  recovered")
+              f"{'horizon [s]':>11}" + ("  recovered" if spec.scenario.faults else ""))
         for c, row in rows.items():
+            rec = row["recovered"]
             print(f"  {c:<24} {row['status']:<10} {row['itse']:>17.5g} {row['effort']:>13.1f} "
                   f"{_vs_lqr(row['effort_vs_lqr_pct']):>8} {row['effort_about_hover']:>18.2f} "
-                  f"{row['horizon_s']:>11.3f}  {'yes' if row['recovered'] else 'no'}")
+                  f"{row['horizon_s']:>11.3f}"
+                  + ("" if rec is None else f"  {'yes' if rec else 'no'}"))
         for c, row in rows.items():
             if row["message"]:
                 print(f"  {c}: {row['message']}")
+            for w in row["warnings"]:
+                print(f"  {c}: warning: {w}")
     for note in notes:
         print(note)
     return 0

@@ -3,7 +3,10 @@
 The controller uses its tuned parameters from ``controllers/tuned.toml`` when that file has
 an entry for it (else its defaults), then the scenario file's ``[controller.config]``.
 Metrics and units: ``quadrig_mj.sim.metrics``; the attitude error is (phi, theta, psi) [rad]
-over the scenario's horizon.
+over the scenario's horizon. A run that ends ``ok`` but spent more than
+``SATURATED_SHARE_WARN`` (0.2) of its control samples saturated gets a ``warning:`` line
+(``warnings`` in ``--json``); "recovered" is reported only for a scenario with faults
+(``null`` in ``--json`` otherwise).
 """
 
 from __future__ import annotations
@@ -74,11 +77,13 @@ def run(args: argparse.Namespace) -> int:
     notes = rr.finish()
     m = out.metrics
     sc = spec.scenario
+    recovered = out.result.recovered if sc.faults else None
     if args.json:
         obj = {"controller": name, "scenario": sc.name,
                "initial_angles_rad": list(sc.initial_angles_rad),
                "gains": args.gains, "gains_used": used, "params": config, **m.json_dict(),
-               "message": out.result.message, "recovered": out.result.recovered,
+               "message": out.result.message, "recovered": recovered,
+               "warnings": m.warnings,
                "units": UNITS,
                "recording": str(rr.path) if rr.keep and rr.path else None,
                "video": str(rr.video) if rr.video else None}
@@ -93,7 +98,10 @@ def run(args: argparse.Namespace) -> int:
           f"({', '.join(f'{a:g}' for a in sc.initial_angles_rad)}) rad, "
           f"horizon {sc.duration_s:g} s, control period {sc.control_period_s * 1e3:g} ms")
     print(f"status {m.status}" + (f": {out.result.message}" if out.result.message else ""))
-    print(f"recovered {'yes' if out.result.recovered else 'no'} (docs/hardware.md)")
+    for w in m.warnings:
+        print(f"warning: {w}")
+    if recovered is not None:
+        print(f"recovered {'yes' if recovered else 'no'} (docs/hardware.md)")
     for k, v in m.as_dict().items():
         if k == "status":
             continue

@@ -19,7 +19,9 @@ Channels (topic, schema, rate; times are simulation time, t = 0 at the start):
 ==================  ============================  =====================================
 
 Metadata ``quadrig.run`` (written first) and ``quadrig.result`` (last) hold JSON strings:
-controller, configuration, scenario, plant parameters, versions, seed, status, metrics.
+controller, configuration, scenario, plant parameters, versions, seed, status, metrics,
+and ``warnings`` (a JSON list of lines: a run that ends ``ok`` but spent more than
+``quadrig_mj.sim.metrics.SATURATED_SHARE_WARN`` of its samples saturated gets one).
 The exact MJCF text the plant was compiled from is attached as ``rig.xml``.
 
 Encoding: protobuf. The per-step messages hold float64 values, which protobuf stores as
@@ -676,12 +678,17 @@ class Recorder(Instrument):
         w = self._w
         assert w is not None
         duration = float(n * self._dt)
+        from quadrig_mj.sim.metrics import warnings_from
+
+        warnings = warnings_from(status, metrics)
         res = {"status": status, "message": message, "n_steps": int(n),
-               "duration_s": duration, "metrics": _jsonable(dict(metrics))}
+               "duration_s": duration, "metrics": _jsonable(dict(metrics)),
+               "warnings": warnings}
         w.add_message(self._ch_result, _ns(duration), json.dumps(res, allow_nan=False).encode())
         w.add_metadata(META_RESULT, {
             "status": status, "message": message, "n_steps": str(n),
             "duration_s": repr(duration), "metrics": to_json(dict(metrics)),
+            "warnings": to_json(warnings),
             "wall_time_s": repr(time.perf_counter() - self._wall0)})
         try:
             w.finish()

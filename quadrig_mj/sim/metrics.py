@@ -34,6 +34,13 @@ peak_rotor_speed_rad_s [rad/s]
     Largest measured rotor speed.
 saturation_time_s [s]
     Total time of the control periods in which a rotor limit cut the command.
+saturated_share [1]
+    Share of the control samples (0..1) whose command a limit cut (the controller's own or
+    the rig's): ``mean(saturated)`` over the run's command rows (0 for a run of no steps).
+    A run that ends ``ok`` but with ``saturated_share > SATURATED_SHARE_WARN`` (0.2) gets a
+    warning (:func:`status_warnings`): it stayed up, but spent much of its time on the rotor
+    limits, where the controller's law no longer acts as designed (a limit cycle on the
+    limits ends ``ok`` too).
 max_final_error_rad [rad]
     ``max_i |e_i(T)|``, the largest angle error at the end of the run.
 """
@@ -41,18 +48,25 @@ max_final_error_rad [rad]
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass
+from typing import Any
 
 import numpy as np
 
 #: Band of the settling time and of the regulation criterion [rad].
 SETTLE_TOL_RAD = 0.01
 
+#: Share of saturated control samples above which a run that ends ``ok`` is reported with a
+#: warning (``saturated_share``): more than a fifth of its time on the rotor limits.
+SATURATED_SHARE_WARN = 0.2
+
 #: Unit of every metric, for reports and JSON.
 UNITS = {
     "itse": "rad^2 s^2", "effort": "rad", "effort_about_hover": "rad",
     "settling_time_s": "s", "overshoot_pct": "%", "peak_rotor_speed_rad_s": "rad/s",
     "saturation_time_s": "s", "max_final_error_rad": "rad", "horizon_s": "s",
+    "saturated_share": "1",
 }
 
 
@@ -70,6 +84,8 @@ class Metrics:
     max_final_error_rad: float
     horizon_s: float
     status: str
+    #: Last, with a default, so tables written before it existed still load (NaN: unknown).
+    saturated_share: float = math.nan
 
     def as_dict(self) -> dict[str, float | str]:
         return asdict(self)
@@ -78,6 +94,31 @@ class Metrics:
         """As :meth:`as_dict`, with non-finite numbers as None (JSON has no inf)."""
         return {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
                 for k, v in self.as_dict().items()}
+
+    @property
+    def warnings(self) -> list[str]:
+        """See :func:`status_warnings`."""
+        return status_warnings(self)
+
+
+def status_warnings(m: Metrics, share: float = SATURATED_SHARE_WARN) -> list[str]:
+    """Warnings a status ``ok`` alone would hide: one line if the run ended ``ok`` but more
+    than ``share`` of its control samples were saturated; else none."""
+    return warnings_from(m.status, m.as_dict(), share)
+
+
+def warnings_from(status: str, metrics: Mapping[str, Any],
+                  share: float = SATURATED_SHARE_WARN) -> list[str]:
+    """:func:`status_warnings` from a status and a metrics mapping (e.g. a recording's
+    ``quadrig.result`` numbers); a mapping without ``saturated_share`` gives none."""
+    s = metrics.get("saturated_share")
+    if status != "ok" or not isinstance(s, (int, float)) or not s > share:
+        return []
+    sat, horizon = metrics.get("saturation_time_s"), metrics.get("horizon_s")
+    of = (f" ({sat:.3g} s of {horizon:.3g} s)"
+          if isinstance(sat, (int, float)) and isinstance(horizon, (int, float)) else "")
+    return [f"saturated {s:.0%} of the run{of}, more than {share:.0%}: status ok, but the "
+            "rotor limits, not the control law, shaped this run"]
 
 
 def itse(t: np.ndarray, e: np.ndarray) -> float:
@@ -172,4 +213,5 @@ def compute(result, omega_hover_rad_s: float, settle_tol_rad: float = SETTLE_TOL
         max_final_error_rad=float(np.max(np.abs(e[-1]))),
         horizon_s=float(t[-1]),
         status=result.status,
+        saturated_share=float(np.mean(result.saturated)) if n else 0.0,
     )
