@@ -55,7 +55,7 @@ from quadrig_mj.plant.analytic import LumpedParams, seed_linearization
 from quadrig_mj.errors import QuadrigError
 
 from .base import BatchCommand, batch_inputs, batch_ref, tracking_error
-from .lqr import LQRController, row_norm, row_sum_squares
+from .lqr import INTEGRAL_DEFAULTS, LQRController, row_norm, row_sum_squares
 
 #: ``info['fallback']`` codes.
 NO_FALLBACK, CARE_FALLBACK, KEPT_PREVIOUS = 0, 1, 2
@@ -225,7 +225,7 @@ class GainScheduledController(LQRController):
 
     name = "gain-scheduled"
     defaults: ClassVar[Mapping[str, Any]] = {
-        **LQRController.defaults,
+        **{k: v for k, v in LQRController.defaults.items() if k not in INTEGRAL_DEFAULTS},
         "riccati_tol": 1.0e-8, "newton_max_iter": 10.0, "force_full_solve": False,
     }
     integer_keys: ClassVar[tuple[str, ...]] = ("newton_max_iter",)

@@ -1,4 +1,4 @@
-"""LQR on the hover linearization (seed eq. 2.4, corrected).
+r"""LQR on the hover linearization (seed eq. 2.4, corrected).
 
 The plant model is ``x_dot = A x + B u`` from :func:`quadrig_mj.plant.analytic.hover_linearization`,
 with ``x = (phi, theta, psi, phi_dot, theta_dot, psi_dot)`` [rad, rad/s] and
@@ -18,9 +18,27 @@ their ratios matter, so the tuner leaves ``r`` at 1.
 Rotor limits are enforced by clipping each commanded speed ``Omega_ss + u`` to
 ``[omega_min, omega_max]`` (``BatchCommand.saturated`` reports it).
 
+Integral action (LQI, option ``integral = true``, default off): the hover model is
+augmented with the integrals of the three angle errors, ``z = int (q - q_ref) dt`` [rad s]
+(``z_dot = C e`` with ``C = [I_3 0]``), so
+
+.. math::
+
+    A_a = \begin{pmatrix} A & 0 \\ C & 0 \end{pmatrix},\quad
+    B_a = \begin{pmatrix} B \\ 0 \end{pmatrix},\quad
+    Q_a = \mathrm{diag}(Q, q_{integral} I_3),
+
+the CARE of ``(A_a, B_a, Q_a, R)`` is solved once and ``u = -K_x e - K_i z`` with
+``[K_x K_i] = R^-1 B_a^T P_a`` (python-control's ``lqr(..., integral_action=C)`` gives the
+same gain; ``tests/test_controllers.py``). A constant disturbance torque or rotor loss then
+leaves no steady offset. The integrators are state: ``z`` (N, 3), reset to zero by
+``reset(n)``. Each step adds ``e_prev (t - t_prev)`` (the angle error of the previous step
+over the interval since, forward Euler), except on rows whose previous command the rotor
+limits cut (anti-windup by conditional integration: those rows' integrators are held).
+
 Batch evaluation: ``u = -K x`` is one small product per row (a stacked matmul with an
 explicit batch axis), not one BLAS product across rows, so a row's command is bit for bit
-the same for any number of rows.
+the same for any number of rows (with integral action ``[K_x K_i] [e; z]`` likewise).
 """
 
 from __future__ import annotations
@@ -72,6 +90,22 @@ def row_norm(v: np.ndarray) -> np.ndarray:
     return np.sqrt(row_sum_squares(v))
 
 
+#: The integral-action (LQI) keys of :class:`LQRController`: off by default (the plain LQR
+#: of the seed); ``q_integral`` weighs each angle-error integral [rad s] in ``Q_a``.
+INTEGRAL_DEFAULTS: Mapping[str, Any] = {"integral": False, "q_integral": 1.0e4}
+
+
+def lqi_model(A: np.ndarray, B: np.ndarray, n_int: int = 3
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``A_a, B_a, C``: ``(A, B)`` augmented with the integrals of the first ``n_int`` states
+    (``z_dot = C x``, ``C = [I 0]``), the integrals last (module doc)."""
+    n, m = B.shape
+    C = np.eye(n_int, n)
+    A_a = np.block([[A, np.zeros((n, n_int))], [C, np.zeros((n_int, n_int))]])
+    B_a = np.vstack([B, np.zeros((n_int, m))])
+    return A_a, B_a, C
+
+
 class LQRController(Controller):
     """Fixed-gain LQR about hover: ``Omega = clip(Omega_ss - K x)``.
 
@@ -82,6 +116,7 @@ class LQRController(Controller):
     name = "lqr"
     defaults: ClassVar[Mapping[str, Any]] = {
         "q_angle": 1.0e4, "q_yaw": 1.0e4, "q_rate": 1.0e2, "q_yaw_rate": 1.0e2, "r": 1.0,
+        **INTEGRAL_DEFAULTS,
     }
     #: Config keys that must be whole numbers.
     integer_keys: ClassVar[tuple[str, ...]] = ()
@@ -103,15 +138,32 @@ class LQRController(Controller):
         self.omega_lo, self.omega_hi = model.omega_min, model.omega_max
         # Frame torques as a linear map of Omega^2 (the allocation matrix times b).
         self.torque_of_omega2 = Allocator(model).matrix[:3] * model.b
+        self.integral = bool(c.get("integral", False))
+        if self.integral:
+            self.A_aug, self.B_aug, _ = lqi_model(self.A_hover, self.B_hover)
+            self.Q_aug = np.diag([*np.diag(self.Q), *[c["q_integral"]] * 3])
+            self.K_aug, self.P_aug = lqr(self.A_aug, self.B_aug, self.Q_aug, self.R)
+        LQRController.reset(self, 1)  # not a subclass's reset: its __init__ has not run
+
+    def reset(self, n: int = 1) -> None:
+        """Prepare ``n`` runs; with integral action, zero integrators ``z`` (n, 3) [rad s]."""
+        super().reset(n)
+        if getattr(self, "integral", False):
+            self.z = np.zeros((self.n, 3))
+            self.e_prev = np.zeros((self.n, 3))
+            self.hold = np.zeros(self.n, dtype=bool)
+            self.t_prev: float | None = None
 
     @property
     def gain(self) -> np.ndarray:
-        """The gain K (4x6) [rad/s per state unit] (the same for every run)."""
-        return self.K_hover
+        """The gain K (4x6) [rad/s per state unit] (the same for every run); with integral
+        action the augmented ``[K_x K_i]`` (4x9)."""
+        return self.K_aug if self.integral else self.K_hover
 
     def _command(self, x: np.ndarray, K: np.ndarray,
                  info: dict[str, np.ndarray]) -> BatchCommand:
-        """Clipped ``Omega_ss - K x`` for ``x`` (N, 6), ``K`` (4, 6) or (N, 4, 6)."""
+        """Clipped ``Omega_ss - K x`` for ``x`` (N, 6), ``K`` (4, 6) or (N, 4, 6) (with
+        integral action ``x`` (N, 9) and ``K`` (4, 9))."""
         with np.errstate(invalid="ignore", over="ignore"):
             u = -gain_times_state(K, x)
             wish = u + self.omega_ss
@@ -126,4 +178,28 @@ class LQRController(Controller):
         """``Omega = clip(Omega_ss - K_hover (x - ref))`` for ``x`` (N, 6) [rad, rad/s] and
         the reference ``ref`` (N, 6) (None: zero) (see class)."""
         x, omega = batch_inputs(x, omega)
-        return self._command(tracking_error(x, batch_ref(ref, len(x))), self.K_hover, {})
+        e = tracking_error(x, batch_ref(ref, len(x)))
+        if not self.integral:
+            return self._command(e, self.K_hover, {})
+        return self._integral_update(t, e)
+
+    def _integral_update(self, t: float, e: np.ndarray) -> BatchCommand:
+        """LQI step (module doc): integrate, hold where the last command was cut, then
+        ``u = -[K_x K_i] [e; z]``. ``info`` adds ``z_phi, z_theta, z_psi`` [rad s] and
+        ``integrating`` (1 where the integrators grew this step, else 0)."""
+        if len(e) != self.n:
+            raise ValueError(f"controller {self.name}: {len(e)} rows but reset({self.n})")
+        grew = np.zeros(self.n)
+        if self.t_prev is not None and t > self.t_prev:
+            grow = ~self.hold
+            with np.errstate(invalid="ignore", over="ignore"):
+                z = self.z + self.e_prev * (t - self.t_prev)
+            self.z = np.where(grow[:, None], z, self.z)
+            grew = grow.astype(float)
+        info = {"z_phi": self.z[:, 0].copy(), "z_theta": self.z[:, 1].copy(),
+                "z_psi": self.z[:, 2].copy(), "integrating": grew}
+        cmd = self._command(np.concatenate([e, self.z], axis=1), self.K_aug, info)
+        self.hold = np.asarray(cmd.saturated, dtype=bool).copy()
+        self.e_prev = e[:, :3].copy()
+        self.t_prev = float(t)
+        return cmd
