@@ -45,8 +45,7 @@ from quadrig_mj.plant.model import Rig
 from quadrig_mj.plant.rotor import aero_ctrl, motor_ctrl
 from quadrig_mj.sim.faults import FaultPlan
 from quadrig_mj.sim.hardware import Actuators, Sensors
-from quadrig_mj.sim.scenario import (DIVERGED, LIMIT_HIT, OK, SATURATED, STATUSES,  # noqa: F401
-                                     STOP_MODES, Scenario)
+from quadrig_mj.sim.scenario import DIVERGED, LIMIT_HIT, OK, SATURATED, Scenario
 
 #: MuJoCo's threshold for a huge value (``mjMAXVAL``): beyond it mj_step warns and resets.
 MAX_VALUE = 1e10
@@ -356,7 +355,7 @@ class Loop:
         self._first_end = int(self.n_steps.min())
         self._hold_all = bool(self.hold.all())
         self._any_sat_limit = bool(np.isfinite(self.sat_limit).any())
-        self._faults_left = self.faults.any
+        self._has_faults = self.faults.any
         self._sat = np.zeros(n, dtype=bool)
 
     # ------------------------------------------------------------------ stepping
@@ -366,7 +365,7 @@ class Loop:
         ``fresh`` (then they read the ended run's state: an environment's last observation)."""
         k = self.k
         t = k * self.period_s
-        if self._faults_left:
+        if self._has_faults:
             changed = self.faults.apply(k, t)
             if changed is not None:
                 self.xfrc[changed, self.frame_body, 3:6] = self.faults.torque[changed]
@@ -393,9 +392,9 @@ class Loop:
             self.x_sensed[k], self.omega_sensed[k] = xs, oms
         return t, xs, oms
 
-    def fail(self, rows: np.ndarray, status: str, message: str) -> None:
-        """End the runs ``rows`` (bool mask or indices) before command ``k`` is applied."""
-        for i in self._ids[rows] if np.asarray(rows).dtype == bool else rows:
+    def fail(self, rows: Sequence[int], status: str, message: str) -> None:
+        """End the runs ``rows`` (indices) before command ``k`` is applied."""
+        for i in rows:
             if self.active[i]:
                 self._end(i, self.k, status, message)
 
@@ -531,7 +530,7 @@ class _Group:
             self.ctrl = as_batch(controller)
         except TypeError as e:
             raise QuadrigError(str(e)) from None
-        self.ids = np.array(ids)
+        self.ids = np.array(ids, dtype=int)
         self.name = getattr(controller, "name", type(controller).__name__)
         #: Whether ``update`` takes the reference (controllers written before it do not).
         self.takes_ref = accepts_ref(self.ctrl.update)
@@ -576,14 +575,10 @@ def run_batch(scenarios: Sequence[Scenario], controllers: Sequence[Any], *,
 def _run_loop(scenarios: list[Scenario], controllers: list[Any], rigs: list[Rig | None],
               obs: list[list[Observer]], nthread: int, keep: str) -> list[Result]:
     loop = Loop(scenarios, rigs, nthread=nthread, keep=keep)
-    groups: dict[int, _Group] = {}
-    order: list[_Group] = []
+    shared: dict[int, list[int]] = {}  # controller object -> its runs, in order
     for i, c in enumerate(controllers):
-        g = groups.get(id(c))
-        if g is None:
-            g = groups[id(c)] = _Group(c, [])
-            order.append(g)
-        g.ids = np.append(g.ids, i).astype(int)
+        shared.setdefault(id(c), []).append(i)
+    order = [_Group(controllers[ids[0]], ids) for ids in shared.values()]
     for g in order:
         g.ctrl.reset(len(g.ids))
     runs = [Run(loop, i, None) for i in range(loop.n)]
