@@ -182,18 +182,19 @@ def run_jobs(jobs: Sequence[Job], factory: ControllerFactory = default_factory,
     """
     w = _worker()
     plants = [w.plant(j) for j in jobs]
+    # the controllers' model of each job (it depends on the model file only), and one
+    # controller object per kind, configuration and model: runs sharing it form one group
+    models = [controllers_model(j.scenario) for j in jobs]
     ctrls: dict[tuple, Any] = {}
     per_run = []
-    for j in jobs:
-        key = (j.controller, j.config)
+    for j, model in zip(jobs, models):
+        key = (j.controller, j.config, model)
         if key not in ctrls:
-            ctrls[key] = w.controller(factory, j.controller, controllers_model(j.scenario),
-                                      j.config)
+            ctrls[key] = w.controller(factory, j.controller, model, j.config)
         per_run.append(ctrls[key])
     runs = run_batch([p[0] for p in plants], per_run, rigs=[p[1] for p in plants], keep=keep)
     rows = []
-    for i, (job, res) in enumerate(zip(jobs, runs)):
-        model = controllers_model(job.scenario)
+    for i, (job, res, model) in enumerate(zip(jobs, runs, models)):
         row: dict[str, Any] = {"job_id": job.job_id, "controller": job.controller,
                                "scenario": job.scenario.name, "seed": job.seed}
         row.update(job.tags)
