@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+import quadrig_controllers as qc
 from quadrig_mj.errors import QuadrigError
 from quadrig_mj.sim.loop import Observer, Result, run_batch
 from quadrig_mj.sim.metrics import Metrics, compute
@@ -111,13 +112,14 @@ def run_many(specs: Sequence[ScenarioSpec | str | Path], controllers: Sequence[A
     for spec, c in zip(specs, controllers):
         if isinstance(c, str):
             cfg = controller_config(c, spec, config, gains)
-            key = (c, controllers_model(spec.scenario), tuple(sorted(cfg.items(), key=str)))
+            model = controllers_model(spec.scenario)
+            key = (c, model, tuple(sorted(cfg.items(), key=str)))
             try:
                 hash(key)
             except TypeError:  # unhashable configuration values: no sharing
                 key = (id(spec), c)
             if key not in shared:
-                shared[key] = make_controller(c, spec, config, gains)
+                shared[key] = qc.make(c, model, cfg)  # what make_controller builds
             ctls.append(shared[key])
         elif config:
             raise QuadrigError("run: config applies to a controller given by name, not to "
