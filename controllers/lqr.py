@@ -124,6 +124,12 @@ class LQRController(Controller):
         "q_angle": (1.0e0, 1.0e8, "log"), "q_yaw": (1.0e0, 1.0e8, "log"),
         "q_rate": (1.0e-2, 1.0e6, "log"), "q_yaw_rate": (1.0e-2, 1.0e6, "log"),
     }
+    #: What the robust tuner (``quadrig tune --objective robust``) searches, with
+    #: ``robust_options`` fixed: the same weights plus the integral weight, with LQI on.
+    robust_tunable: ClassVar[dict[str, tuple[float, float, str]]] = {
+        **tunable, "q_integral": (1.0e0, 1.0e8, "log"),
+    }
+    robust_options: ClassVar[Mapping[str, Any]] = {"integral": True}
 
     def __init__(self, model: LumpedParams, config: Mapping[str, Any] | None = None) -> None:
         super().__init__(model, config)

@@ -33,7 +33,7 @@ def pytest_configure(config: pytest.Config) -> None:
 
 
 #: What quadrig (and MuJoCo) write into the current directory by default.
-DEFAULT_OUTPUTS = ("runs", "compare", "sweep", "tuned.toml", "MUJOCO_LOG.TXT", ".hypothesis")
+DEFAULT_OUTPUTS = ("runs", "compare", "sweep", "tuned.toml", "robust.toml", "MUJOCO_LOG.TXT", ".hypothesis")
 _PRESENT_AT_START = {name for name in DEFAULT_OUTPUTS if (REPO / name).exists()}
 
 

@@ -1,4 +1,8 @@
-"""``quadrig tune CONTROLLER``: search the controller's parameters for minimum ITSE.
+"""``quadrig tune CONTROLLER``: search the controller's parameters for minimum ITSE
+(``--objective itse``, the seed's: one run of ``nominal``) or for robustness
+(``--objective robust``: least 90th-percentile ITSE over a seeded design set of plants,
+starts, sensors and faults with no failed run, by CMA-ES, validated on a separate set;
+``quadrig_mj.studies.robust``).
 
 Deterministic (grid, then compass search; ``quadrig_mj.studies.tuning``) on the ``nominal``
 scenario by default, under the rotor limits. Writes the result into ``./tuned.toml`` (or
@@ -40,6 +44,26 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "the file to compare with (default: the controllers' tuned.toml)")
     p.add_argument("--check", action="store_true",
                    help="compare with the file instead of writing; exit 1 if it differs")
+    p.add_argument("--objective", choices=("itse", "robust"), default="itse",
+                   help="itse (default): least ITSE on the scenario, the paper set's "
+                   "objective; robust: least 90th-percentile ITSE over the design set with "
+                   "zero failures (writes ./robust.toml unless --out)")
+    p.add_argument("--generations", type=int, default=None, metavar="G",
+                   help="robust: CMA-ES generations (default 12)")
+    p.add_argument("--popsize", type=int, default=None, metavar="P",
+                   help="robust: candidates per generation (default: cma's, 4 + 3 ln(dim))")
+    p.add_argument("--seed", type=int, default=None, metavar="S",
+                   help="robust: the optimizer's seed (default 1; the case sets have their "
+                   "own fixed seeds)")
+    p.add_argument("--design-plants", type=int, default=None, metavar="N",
+                   help="robust: Monte-Carlo plants in the design set (default 6)")
+    p.add_argument("--design-realistic", type=int, default=None, metavar="N",
+                   help="robust: realistic-rig runs in the design set (default 4)")
+    p.add_argument("--plot", type=Path, default=None, metavar="PNG",
+                   help="robust: write the search's convergence plot there")
+    p.add_argument("--force", action="store_true", help="robust: overwrite --plot")
+    p.add_argument("--workers", type=int, default=None,
+                   help="worker processes (default: all cores)")
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     p.set_defaults(func=run)
 
@@ -63,6 +87,8 @@ def run(args: argparse.Namespace) -> int:
     if args.grid_points is not None:
         limits.check_count("--grid-points", args.grid_points, limits.MAX_GRID_POINTS,
                            minimum=-(1 << 63))  # the lower bounds: tuning.SearchSettings
+    if args.objective == "robust":
+        return run_robust(args)
     if args.out is not None:
         path = args.out
     else:  # --check: the gains in use; writing: never into the installed package
@@ -93,7 +119,7 @@ def run(args: argparse.Namespace) -> int:
                   else tuning.TUNED_PATH)
         t0 = time.perf_counter()
         r = tuning.tune(name, spec, settings, progress=progress, tuned_path=source,
-                        mapper=SweepMapper())
+                        mapper=SweepMapper(args.workers))
         wall = time.perf_counter() - t0
         params = ", ".join(f"{k} = {v!r}" for k, v in r.params.items())
         import math
@@ -114,4 +140,103 @@ def run(args: argparse.Namespace) -> int:
             tuning.write_tuned({name: r}, path)
     if not args.check:
         print(f"wrote {path}")
+    return 1 if differ else 0
+
+
+#: Where ``quadrig tune --objective robust`` writes without ``--out``.
+DEFAULT_ROBUST_OUT = Path("robust.toml")
+
+
+def run_robust(args: argparse.Namespace) -> int:
+    """``--objective robust`` (module doc): CMA-ES per controller, then write or check."""
+    import dataclasses
+
+    import quadrig_controllers
+
+    from quadrig_mj import limits
+    from quadrig_mj.errors import QuadrigError
+    from quadrig_mj.outputs import check_output
+    from quadrig_mj.studies import robust, tuning
+
+    for opt in ("max_evaluations", "grid_points", "scenario"):
+        if getattr(args, opt) is not None:
+            raise QuadrigError(f"--{opt.replace('_', '-')} is for --objective itse; "
+                               "robust tuning has --generations and --popsize")
+    if args.no_regulation_checks:
+        raise QuadrigError("--no-regulation-checks is for --objective itse (the robust "
+                           "design set already holds the corners)")
+    for opt, key, lo in (("generations", "generations", 0), ("popsize", "popsize", 2),
+                         ("seed", "seed", 1)):
+        v = getattr(args, opt)
+        if v is not None:
+            limits.check_count(f"--{opt}", v, limits.MAX_TUNE_EVALUATIONS, minimum=lo)
+    for opt in ("design_plants", "design_realistic"):
+        v = getattr(args, opt)
+        if v is not None:
+            limits.check_count(f"--{opt.replace('_', '-')}", v, limits.MAX_TUNE_EVALUATIONS,
+                               minimum=0)
+
+    def settings_for(name: str) -> robust.RobustSettings:
+        st = robust.default_robust_settings(name)
+        for key in ("generations", "popsize", "seed"):
+            if getattr(args, key) is not None:
+                st = dataclasses.replace(st, **{key: getattr(args, key)})
+        design = st.design
+        for opt, key in (("design_plants", "plants"), ("design_realistic", "realistic")):
+            if getattr(args, opt) is not None:
+                design = dataclasses.replace(design, **{key: getattr(args, opt)})
+        return dataclasses.replace(st, design=design)
+
+    if args.workers is not None:
+        limits.check_count("--workers", args.workers, limits.MAX_WORKERS)
+    path = args.out if args.out is not None else (
+        robust.ROBUST_PATH if args.check else DEFAULT_ROBUST_OUT)
+    names = quadrig_controllers.names() if args.controller == "all" else (args.controller,)
+    for name in names:
+        quadrig_controllers.resolve(name)
+        robust.search_space(name)  # one line if it has nothing to tune
+    if not args.check:
+        try:
+            check_output(path, force=True)
+        except QuadrigError as e:
+            raise QuadrigError(f"--out: {e}") from None
+    if args.plot is not None:
+        try:
+            check_output(args.plot, force=args.force)
+        except QuadrigError as e:
+            raise QuadrigError(f"--plot: {e}") from None
+    progress = None if args.quiet else (lambda s: print(s, file=sys.stderr, flush=True))
+    runner = robust.sweep_runner(args.workers)
+    differ = 0
+    results = {}
+    for name in names:
+        settings = settings_for(name)
+        # start_from: the other controller's entry in the output file (e.g. just tuned by
+        # `tune all`), else in the shipped robust set; otherwise the paper gains
+        src = settings.start_from
+        source = (path if src and path.exists() and src in tuning.read_tuned_raw(path)
+                  else None)
+        start = robust.start_params(name, settings, source)
+        r = robust.tune_robust(name, start, settings, runner=runner, progress=progress)
+        results[name] = r
+        d, v = r.design, r.validation
+        print(f"{name}: design {d.failures}/{d.runs} failures, p90 ITSE {d.itse_p90:.4g}; "
+              f"validation {v.failures}/{v.runs} failures, p90 ITSE {v.itse_p90:.4g} "
+              f"rad^2 s^2 ({r.candidates} candidates, {r.runs} runs, {r.wall_s:.0f} s wall)")
+        print(f"{name}: " + ", ".join(f"{k} = {p!r}" for k, p in r.params.items()))
+        if args.check:
+            stored = tuning.read_tuned_raw(path).get(name) if path.exists() else None
+            same = stored is not None and robust.same_entry(stored, robust.entry(r))
+            print(f"{name}: {'matches' if same else 'DIFFERS FROM'} {path}")
+            differ += not same
+        else:
+            robust.write_robust({name: r}, path)
+    if not args.check:
+        print(f"wrote {path}")
+    if args.plot is not None:
+        from quadrig_mj.report.convergence import plot_convergence
+
+        plot_convergence({n: robust.entry(r) for n, r in results.items()}, args.plot,
+                         force=args.force)
+        print(f"wrote {args.plot}")
     return 1 if differ else 0

@@ -451,21 +451,29 @@ def entry(r: TuneResult) -> dict[str, Any]:
 
 def write_tuned(results: Mapping[str, TuneResult], path: Path = TUNED_PATH) -> None:
     """Write (or update) the tuned-gains file; other controllers' entries are kept."""
+    write_entries({name: entry(r) for name, r in results.items()}, path)
+
+
+def write_entries(new: Mapping[str, Mapping[str, Any]], path: Path,
+                  header: str = _HEADER) -> None:
+    """Write (or update) a gains file with ``new`` entries (controller -> entry: scalar
+    and list keys first, then each dict-valued key as a subtable); other controllers'
+    entries already in the file are kept, and the file is replaced atomically."""
     entries = read_tuned_raw(path) if path.exists() else {}
-    for name, r in results.items():
-        entries[name] = entry(r)
-    lines = [_HEADER]
+    entries.update(new)
+    lines = [header]
     order = [n for n in qc.NAMES if n in entries] + sorted(set(entries) - set(qc.NAMES))
     for name in order:
         e = entries[name]
         lines.append(f"[{_toml_key(name)}]")
-        for k in ("scenario", "itse", "evaluations", "check_runs", "stopped_by", "start_itse"):
-            if k in e:
-                lines.append(f"{k} = {_toml_value(e[k])}")
-        for sub in ("params", "search"):
-            lines.append(f"\n[{_toml_key(name)}.{sub}]")
-            for k, v in e[sub].items():
-                lines.append(f"{k} = {_toml_value(v)}")
+        for k, v in e.items():
+            if not isinstance(v, Mapping):
+                lines.append(f"{_toml_key(k)} = {_toml_value(v)}")
+        for sub, table in e.items():
+            if isinstance(table, Mapping):
+                lines.append(f"\n[{_toml_key(name)}.{_toml_key(sub)}]")
+                for k, v in table.items():
+                    lines.append(f"{_toml_key(k)} = {_toml_value(v)}")
         lines.append("")
     # A fresh temporary file renamed over the old one: a killed run never leaves a
     # half-written file, and a symlink planted anywhere is never followed.
@@ -474,7 +482,6 @@ def write_tuned(results: Mapping[str, TuneResult], path: Path = TUNED_PATH) -> N
             out.file.write("\n".join(lines).encode())
     except OSError as e:
         raise QuadrigError(f"cannot write tuned gains {path}: {e.strerror or e}") from None
-
 
 
 def _toml_key(k: str) -> str:

@@ -1,0 +1,463 @@
+"""Robust tuning: gains that hold over plants, starts, sensors and faults, not one run.
+
+The objective of ``quadrig tune CONTROLLER --objective robust``: the
+:data:`ROBUST_PERCENTILE`-th percentile (the 90th) of the ITSE [rad^2 s^2] over a fixed,
+seeded *case set*, with **zero failed runs** as a hard constraint (a failure as defined in
+:mod:`quadrig_mj.studies.robustness`: status not ``ok`` -- a stop, a reset, a NaN, a run
+saturated for longer than allowed -- or an angle farther than 0.01 rad from level at the
+end). The 90th percentile rather than the mean or the maximum: the mean is ruled by the
+largest starts (ITSE grows with the square of the initial error and a start at
+psi = 3 rad weighs 100x one at 0.3 rad), the maximum by one case alone; the 90th
+percentile asks that nearly every case be good, and the constraint takes care of the rest.
+
+The case set (:class:`CaseSet`, :func:`cases`) spans what the shipped ``paper`` gains broke
+on, each case a run at rest from a start inside ``|phi|, |theta| <= 0.68 rad``,
+``|psi| <= 3.0 rad`` (:data:`START_BOUNDS`):
+
+* the 8 corners of that box (``psi = +-3.0`` is 0.14 rad from the yaw stops) on the
+  ideal rig and the controllers' own plant -- or only the 4 with ``phi > 0``
+  (``corners = 4``, the design set's default): the ideal rig is symmetric under
+  ``(phi, theta) -> (-phi, -theta)`` (a half turn about the yaw axis maps the rotor layout
+  onto itself), and the paper gains' runs from mirrored corners agree to 4 digits;
+* ``plants`` Monte-Carlo plants of the sweep's spread at ``sigma`` (0.1), each from a
+  random start;
+* the ``uncertain`` plant, from a random start;
+* ``realistic`` runs (encoders, estimated rates, delay, PWM levels, motor lag) with their
+  own noise seeds, each on a Monte-Carlo plant and from a random start;
+* the fault scenarios ``torque_step``, ``rotor_loss`` and ``stops`` (on the realistic rig,
+  their own start), so that integral action and recovery are part of the objective.
+
+Every random draw (plants, starts, noise seeds) comes from the set's ``seed``; the
+validation set is the same recipe with another seed (:data:`VALIDATION_SEED`), so the
+tuner never sees its plants, starts or noise. All runs have the set's horizon
+(``duration_s``).
+
+Search: CMA-ES (``cma``, Hansen's reference implementation: a kept, well-tested optimizer
+that needs no gradient, copes with the rugged objective and is deterministic given its
+seed) over the controller's ``robust_tunable`` parameters (falling back to ``tunable``)
+mapped to the unit cube (log scales as logs), with its ``robust_options`` fixed (e.g.
+integral action). The search starts from the ``paper`` gains where they lie inside the box
+(else the box's centre). CMA-ES ranks candidates, so the constraint enters as a
+lexicographic score, :func:`score`: ``failures * FAILURE_PENALTY + p90`` -- any candidate
+with fewer failures ranks better, and among feasible ones the percentile decides. Each
+generation's candidates are evaluated together as one sweep (``run_sweep``: all cores, or
+a Dask cluster), and the result does not depend on the workers.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+import quadrig_controllers as qc
+from quadrig_mj.errors import QuadrigError
+from quadrig_mj.resources import CONTROLLERS, resource_path
+from quadrig_mj.sim.scenario import Scenario
+from quadrig_mj.sim.scenarios import load_scenario
+from quadrig_mj.studies.engine import run_sweep
+from quadrig_mj.studies.jobs import Job, PlantSpread, _seed_int, job_seeds
+from quadrig_mj.studies.robustness import SetSummary, percentile, summarize
+
+#: The percentile of the ITSE over the case set that the robust tuner minimizes.
+ROBUST_PERCENTILE = 90.0
+#: Bounds of the starts at rest [rad]: |phi|, |theta| <= 0.68, |psi| <= 3.0.
+START_BOUNDS = (0.68, 0.68, 3.0)
+#: Score of each failed run: more than any ITSE percentile a candidate can reach.
+FAILURE_PENALTY = 1.0e6
+#: Seeds of the shipped design and validation sets (the Monte-Carlo goal uses neither).
+DESIGN_SEED = 1
+VALIDATION_SEED = 2
+#: The shipped robust gain set (package data), written by ``quadrig tune --objective robust``.
+ROBUST_PATH = resource_path(CONTROLLERS, "gains/robust.toml")
+#: Fault scenarios in every case set.
+FAULT_CASES = ("torque_step", "rotor_loss", "stops")
+
+
+@dataclass(frozen=True)
+class CaseSet:
+    """A fixed, seeded set of runs a controller is scored on (module doc)."""
+
+    seed: int = DESIGN_SEED
+    plants: int = 6
+    realistic: int = 4
+    sigma: float = 0.1
+    duration_s: float = 15.0
+    corners: int = 4
+    uncertain: bool = True
+    faults: tuple[str, ...] = FAULT_CASES
+    #: Bounds of the starts [rad] (the corners and the random starts).
+    start_bounds: tuple[float, float, float] = START_BOUNDS
+
+    def __post_init__(self) -> None:
+        b = self.start_bounds
+        if not (len(b) == 3 and all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                                    and math.isfinite(v) and v >= 0 for v in b)):
+            raise QuadrigError(f"case set: start_bounds = {b!r} needs three numbers >= 0 [rad]")
+        for k in ("plants", "realistic"):
+            v = getattr(self, k)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+                raise QuadrigError(f"case set: {k} = {v!r} must be a whole number >= 0")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise QuadrigError(f"case set: seed = {self.seed!r} must be a whole number >= 0")
+        if not (isinstance(self.duration_s, (int, float)) and math.isfinite(self.duration_s)
+                and self.duration_s > 0):
+            raise QuadrigError(f"case set: duration_s = {self.duration_s!r} must be > 0")
+        if self.corners not in (0, 4, 8):
+            raise QuadrigError(f"case set: corners = {self.corners!r} must be 0, 4 or 8")
+        PlantSpread.uniform(self.sigma)  # checks sigma
+
+
+@dataclass(frozen=True)
+class Case:
+    """One run of a case set, without the controller: scenario, optional plant draw."""
+
+    tag: str
+    scenario: Scenario
+    plant: PlantSpread | None = None
+    seed: int = 0  # the plant draw's seed (Monte-Carlo cases)
+
+
+def corners(bounds: Sequence[float] = START_BOUNDS) -> list[tuple[float, float, float]]:
+    """The 8 corners of ``bounds`` (phi, theta, psi) [rad]."""
+    a, b, c = (float(v) for v in bounds)
+    return [(sa * a, sb * b, sc * c) for sa in (1, -1) for sb in (1, -1) for sc in (1, -1)]
+    # (the first 4 have phi > 0: the mirror images of the last 4)
+
+
+def _start(rng: np.random.Generator, bounds: Sequence[float]) -> tuple[float, float, float]:
+    return tuple(float(v) for v in rng.uniform(-1.0, 1.0, 3) * np.asarray(bounds, float))
+
+
+def cases(cs: CaseSet) -> list[Case]:
+    """The runs of ``cs``, in a fixed order (module doc)."""
+    seeds = job_seeds(cs.seed, 4)
+    starts = np.random.default_rng(seeds[0])
+    noise = np.random.default_rng(seeds[1])
+    plant_seeds = iter(_seed_int(s) for s in seeds[2].spawn(cs.plants + cs.realistic))
+    spread = PlantSpread.uniform(cs.sigma)
+
+    def scenario(builtin: str, **changes: Any) -> Scenario:
+        sc = load_scenario(builtin).scenario
+        return dataclasses.replace(sc, duration_s=float(cs.duration_s), **changes)
+
+    def start() -> tuple[float, float, float]:
+        return _start(starts, cs.start_bounds)
+
+    out: list[Case] = []
+    if cs.corners:
+        for i, x0 in enumerate(corners(cs.start_bounds)[:cs.corners]):
+            out.append(Case(f"corner{i}", scenario("nominal", name=f"corner{i}",
+                                                   initial_angles_rad=x0)))
+    for i in range(cs.plants):
+        out.append(Case(f"plant{i}", scenario("nominal", name=f"plant{i}",
+                                              initial_angles_rad=start()),
+                        plant=spread, seed=next(plant_seeds)))
+    if cs.uncertain:
+        out.append(Case("uncertain", scenario("uncertain", initial_angles_rad=start())))
+    for i in range(cs.realistic):
+        out.append(Case(f"realistic{i}",
+                        scenario("realistic", name=f"realistic{i}",
+                                 initial_angles_rad=start(),
+                                 seed=int(noise.integers(0, 2**31))),
+                        plant=spread, seed=next(plant_seeds)))
+    for name in cs.faults:
+        out.append(Case(name, scenario(name)))
+    return out
+
+
+def case_jobs(controller: str, configs: Sequence[Mapping[str, Any]],
+              set_cases: Sequence[Case]) -> list[Job]:
+    """Every configuration on every case: job ``i * len(cases) + j`` is config i, case j."""
+    jobs = []
+    for i, cfg in enumerate(configs):
+        frozen = Job.freeze(cfg)
+        for j, c in enumerate(set_cases):
+            jobs.append(Job(job_id=i * len(set_cases) + j, controller=controller,
+                            scenario=c.scenario, config=frozen, seed=c.seed,
+                            tags=(("candidate", i), ("case", c.tag)), plant=c.plant))
+    return jobs
+
+
+def score(summary: SetSummary) -> float:
+    """The tuner's score of a candidate (lower is better): ``failures * FAILURE_PENALTY``
+    plus the :data:`ROBUST_PERCENTILE`-th ITSE percentile (``itse_p90``) of the runs that
+    did not fail (module doc)."""
+    rest = summary.itse_p90
+    if not math.isfinite(rest):
+        rest = FAILURE_PENALTY  # nothing regulated: worse than one failure more
+    return summary.failures * FAILURE_PENALTY + rest
+
+
+Runner = Callable[[list[Job]], list[Mapping[str, Any]]]
+
+
+def sweep_runner(workers: int | None = None, scheduler: str | None = None) -> Runner:
+    """A runner that evaluates jobs with :func:`run_sweep` (rows in job order)."""
+    def run(jobs: list[Job]) -> list[Mapping[str, Any]]:
+        return run_sweep(jobs, workers=workers, scheduler=scheduler, progress=False).rows
+    return run
+
+
+def evaluate_configs(controller: str, configs: Sequence[Mapping[str, Any]],
+                     set_cases: Sequence[Case], runner: Runner
+                     ) -> list[tuple[SetSummary, list[Mapping[str, Any]]]]:
+    """Summary and rows (case order) of each configuration on ``set_cases``."""
+    rows = runner(case_jobs(controller, configs, set_cases))
+    n = len(set_cases)
+    out = []
+    for i in range(len(configs)):
+        mine = rows[i * n:(i + 1) * n]
+        out.append((summarize(mine), mine))
+    return out
+
+
+@dataclass(frozen=True)
+class RobustSettings:
+    """CMA-ES budget: ``generations`` of ``popsize`` candidates (0: cma's default,
+    4 + 3 ln(dim)), first step ``sigma0`` in unit-cube coordinates, the optimizer's
+    ``seed``; parameters rounded to ``significant_digits`` before they are run.
+    ``start_from``: another controller whose entry in the robust gains file is the start
+    (same parameter names; e.g. gain scheduling from LQR's weights) instead of the
+    ``paper`` set; ``generations = 0`` evaluates the start alone (no search)."""
+
+    generations: int = 12
+    popsize: int = 0
+    sigma0: float = 0.2
+    seed: int = 1
+    significant_digits: int = 4
+    start_from: str = ""
+    design: CaseSet = field(default_factory=CaseSet)
+    validation: CaseSet = field(default_factory=lambda: CaseSet(
+        seed=VALIDATION_SEED, plants=12, realistic=6, corners=8))
+
+    def __post_init__(self) -> None:
+        for k, lo in (("generations", 0), ("popsize", 0), ("seed", 1)):
+            v = getattr(self, k)
+            if isinstance(v, bool) or not isinstance(v, int) or v < lo:
+                raise QuadrigError(f"robust tuning: {k} = {v!r} must be a whole number >= {lo}")
+        if not (math.isfinite(self.sigma0) and 0 < self.sigma0 <= 0.5):
+            raise QuadrigError(f"robust tuning: sigma0 = {self.sigma0!r} must be in (0, 0.5]")
+
+
+#: Per-controller settings of ``quadrig tune --objective robust`` (the shipped set was made
+#: with them). Gain scheduling shares LQR's weights and equals it at hover but costs ~30x
+#: more per run (its warm-started Newton steps fall back to full CARE solves while the
+#: rotors are at their limits), so it starts from LQR's robust weights.
+DEFAULT_ROBUST_SETTINGS: dict[str, RobustSettings] = {}
+
+
+def default_robust_settings(controller: str) -> RobustSettings:
+    """The settings ``quadrig tune CONTROLLER --objective robust`` uses."""
+    return DEFAULT_ROBUST_SETTINGS.get(controller, RobustSettings())
+
+
+def start_params(controller: str, settings: RobustSettings, robust_path=None) -> dict[str, Any]:
+    """Where the search starts: ``settings.start_from``'s entry in ``robust_path`` (default
+    the shipped robust set), else ``controller``'s ``paper`` gains (else the box centre)."""
+    from quadrig_mj.studies import tuning
+
+    if not settings.start_from:
+        return tuning.tuned_params(controller)
+    path = ROBUST_PATH if robust_path is None else robust_path
+    base = tuning.tuned_params(settings.start_from, path)
+    if not base:
+        raise QuadrigError(f"tune {controller}: start_from = {settings.start_from!r} has no "
+                           f"entry in {path} (tune it first)")
+    return base
+
+
+@dataclass(frozen=True)
+class Generation:
+    """One CMA-ES generation: best score in it, best so far, its candidates' scores."""
+
+    index: int
+    best: float
+    best_so_far: float
+    feasible: int
+    scores: tuple[float, ...]
+
+
+@dataclass(frozen=True)
+class RobustResult:
+    controller: str
+    params: dict[str, Any]
+    design: SetSummary
+    validation: SetSummary
+    start_params: dict[str, Any]
+    start_design: SetSummary
+    generations: tuple[Generation, ...]
+    candidates: int
+    runs: int
+    wall_s: float
+    settings: RobustSettings
+    validation_rows: tuple[Mapping[str, Any], ...] = field(default=(), repr=False)
+
+
+def search_space(controller: str) -> tuple[dict[str, tuple[float, float, str]], dict[str, Any]]:
+    """The parameters the robust tuner searches and the options it fixes for ``controller``."""
+    cls = qc.resolve(controller)
+    box = getattr(cls, "robust_tunable", None) or getattr(cls, "tunable", None)
+    if not isinstance(box, Mapping) or not box:
+        raise QuadrigError(f"tune: controller {controller!r} has no tunable ranges (a class "
+                           "attribute robust_tunable or tunable = {key: (low, high, 'log' or "
+                           "'linear')}; see docs/adding-a-controller.md)")
+    return dict(box), dict(getattr(cls, "robust_options", None) or {})
+
+
+def tune_robust(controller: str, start: Mapping[str, Any] | None = None,
+                settings: RobustSettings = RobustSettings(), runner: Runner | None = None,
+                progress: Callable[[str], None] | None = None) -> RobustResult:
+    """Search ``controller``'s gains for least 90th-percentile ITSE with no failure on
+    ``settings.design``, then evaluate the result on ``settings.validation`` (module doc).
+
+    ``start``: parameter values to start from (default: the box's centre); values outside
+    the box are clipped into it.
+    """
+    import cma
+
+    from quadrig_mj.studies.tuning import _Space
+
+    runner = runner or sweep_runner()
+    box, options = search_space(controller)
+    space = _Space(box, settings.significant_digits, controller)
+    start = dict(start or {})
+    x0 = [space.unit(k, float(start[k])) if k in start else 0.5 for k in space.keys]
+    design_cases = cases(settings.design)
+    t0 = time.perf_counter()
+    runs = [0]
+
+    def config(u: Sequence[float]) -> dict[str, Any]:
+        return {**options, **dict(space.params(tuple(float(v) for v in u)))}
+
+    cache: dict[tuple, tuple[float, SetSummary]] = {}
+
+    def evaluate(us: Sequence[Sequence[float]]) -> list[tuple[float, SetSummary]]:
+        cfgs = [config(u) for u in us]
+        keys = [tuple(sorted(c.items())) for c in cfgs]
+        new = [i for i, k in enumerate(keys) if k not in cache and k not in keys[:i]]
+        for i, (s, _) in zip(new, evaluate_configs(controller, [cfgs[i] for i in new],
+                                                   design_cases, runner)):
+            cache[keys[i]] = (score(s), s)
+        runs[0] += len(new) * len(design_cases)
+        return [cache[k] for k in keys]
+
+    (f_start, s_start), = evaluate([x0])
+    best_u, best_f = list(x0), f_start
+    if progress:
+        progress(f"{controller}: start {s_start.failures}/{s_start.runs} failures, "
+                 f"p90 ITSE {s_start.itse_p90:.4g} ({len(design_cases)} cases)")
+    opts = {"seed": settings.seed, "bounds": [0.0, 1.0], "verbose": -9,
+            "maxiter": settings.generations, "tolx": 1e-4, "tolfun": 0.0,
+            "tolflatfitness": settings.generations}
+    if settings.popsize:
+        opts["popsize"] = settings.popsize
+    es = cma.CMAEvolutionStrategy(x0, settings.sigma0, opts) if settings.generations else None
+    gens: list[Generation] = []
+    while es is not None and not es.stop() and len(gens) < settings.generations:
+        us = es.ask()
+        evals = evaluate(us)
+        fs = [f for f, _ in evals]
+        es.tell(us, fs)
+        j = min(range(len(fs)), key=lambda i: (fs[i], i))
+        if fs[j] < best_f:
+            best_u, best_f = list(us[j]), fs[j]
+        gens.append(Generation(len(gens), fs[j], best_f,
+                               sum(s.failures == 0 for _, s in evals), tuple(fs)))
+        if progress:
+            progress(f"{controller}: generation {len(gens)}/{settings.generations}: best "
+                     f"{_fmt(fs[j])}, best so far {_fmt(best_f)} "
+                     f"({runs[0]} runs, {time.perf_counter() - t0:.0f} s)")
+    params = config(best_u)
+    _, design = cache[tuple(sorted(params.items()))]
+    validation, rows = evaluate_configs(controller, [params], cases(settings.validation),
+                                        runner)[0]
+    runs[0] += len(rows)
+    return RobustResult(controller=controller, params=params, design=design,
+                        validation=validation, start_params=config(x0), start_design=s_start,
+                        generations=tuple(gens), candidates=len(cache), runs=runs[0],
+                        wall_s=time.perf_counter() - t0, settings=settings,
+                        validation_rows=tuple(rows))
+
+
+def _fmt(f: float) -> str:
+    n = int(f // FAILURE_PENALTY)
+    return f"{n} failures" if n else f"p90 ITSE {f:.4g}"
+
+
+def summary_table(s: SetSummary) -> dict[str, Any]:
+    """A :class:`SetSummary` as a gains-file subtable (NaN entries left out, the failure
+    reasons as one string)."""
+    out: dict[str, Any] = {}
+    for k, v in s.as_dict().items():
+        if k == "reasons":
+            out[k] = ", ".join(f"{why}: {n}" for why, n in v.items())
+        elif not (isinstance(v, float) and not math.isfinite(v)):
+            out[k] = v
+    return out
+
+
+#: Entry keys that change from one identical run to the next (left out by ``--check``).
+VOLATILE_KEYS = ("wall_s",)
+
+
+def entry(r: RobustResult) -> dict[str, Any]:
+    """The gains-file entry of a robust result: what it optimized, the budget spent, the
+    parameters, the search settings, the start's, design and validation summaries, and
+    the convergence history (per generation: best score, best so far, feasible
+    candidates; a score is ``failures * FAILURE_PENALTY + p90 ITSE``)."""
+    st = r.settings
+
+    def case_set(cs: CaseSet) -> dict[str, Any]:
+        d = dataclasses.asdict(cs)
+        d["faults"] = list(cs.faults)
+        d["start_bounds"] = list(cs.start_bounds)
+        return d
+
+    search = {"optimizer": "cma-es", "generations": st.generations, "popsize": st.popsize,
+              "sigma0": st.sigma0, "seed": st.seed,
+              "significant_digits": st.significant_digits, "start_from": st.start_from}
+    search.update({f"design_{k}": v for k, v in case_set(st.design).items()})
+    search.update({f"validation_{k}": v for k, v in case_set(st.validation).items()})
+    return {"objective": "robust", "percentile": ROBUST_PERCENTILE,
+            "candidates": r.candidates, "runs": r.runs, "wall_s": round(r.wall_s, 1),
+            "history_best": [g.best for g in r.generations],
+            "history_best_so_far": [g.best_so_far for g in r.generations],
+            "history_feasible": [g.feasible for g in r.generations],
+            "params": dict(r.params), "search": search,
+            "start": {**summary_table(r.start_design),
+                      **{f"param_{k}": v for k, v in r.start_params.items()}},
+            "design": summary_table(r.design), "validation": summary_table(r.validation)}
+
+
+def same_entry(a: Mapping[str, Any], b: Mapping[str, Any]) -> bool:
+    """Whether two entries agree apart from :data:`VOLATILE_KEYS`."""
+    def strip(e: Mapping[str, Any]) -> dict[str, Any]:
+        return {k: v for k, v in e.items() if k not in VOLATILE_KEYS}
+    return strip(a) == strip(b)
+
+
+ROBUST_HEADER = """\
+# The `robust` gain set: the default of every command except the reproduction of the
+# seed's Tables 2.1-2.2 (which uses `paper`). Generated by
+# `quadrig tune CONTROLLER --objective robust` (quadrig_mj/studies/robust.py), which
+# reproduces each entry exactly (apart from wall_s); do not edit by hand. Each entry:
+# least 90th-percentile ITSE [rad^2 s^2] over a seeded design set of plants, starts,
+# realistic sensors and faults with zero failed runs as a hard constraint, searched by
+# CMA-ES. `params` are the controller's parameters; `design`, `validation` (a separate
+# set, other seeds) and `start` (the paper gains, clipped into the search box) summarize
+# the runs; `history_*`: per generation, the best score (failures * 1e6 + p90 ITSE), the
+# best so far, and how many candidates had no failure.
+"""
+
+
+def write_robust(results: Mapping[str, RobustResult], path=ROBUST_PATH) -> None:
+    """Write (or update) a robust gains file; other controllers' entries are kept."""
+    from quadrig_mj.studies.tuning import write_entries
+
+    write_entries({n: entry(r) for n, r in results.items()}, path, header=ROBUST_HEADER)

@@ -1,0 +1,114 @@
+"""Robust tuning: seeded case sets, the zero-failure constraint, the gains-file entry."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import pytest
+
+from quadrig_mj.errors import QuadrigError
+from quadrig_mj.studies import robust
+from quadrig_mj.studies.robustness import SetSummary, summarize
+from quadrig_mj.studies.tuning import read_tuned_raw, tuned_params
+
+# A cheap problem: small starts, 3 s, two Monte-Carlo plants and the uncertain plant.
+SMALL = robust.CaseSet(seed=5, plants=2, realistic=0, corners=0, faults=(), duration_s=3.0,
+                       start_bounds=(0.2, 0.2, 0.2))
+
+
+def test_case_sets_are_seeded_and_span_the_start_box():
+    cs = robust.CaseSet()
+    a, b = robust.cases(cs), robust.cases(cs)
+    assert [(c.tag, c.scenario, c.seed) for c in a] == [(c.tag, c.scenario, c.seed) for c in b]
+    tags = [c.tag for c in a]
+    assert len(a) == 4 + cs.plants + 1 + cs.realistic + len(cs.faults)
+    assert {"uncertain", "torque_step", "rotor_loss", "stops"} <= set(tags)
+    lim = robust.START_BOUNDS
+    for c in a:
+        assert all(abs(x) <= m + 1e-12 for x, m in zip(c.scenario.initial_angles_rad, lim))
+        assert c.scenario.duration_s == cs.duration_s
+    corners = [c.scenario.initial_angles_rad for c in a if c.tag.startswith("corner")]
+    assert corners == robust.corners()[:4]
+    assert len(set(robust.corners())) == 8 and (0.68, 0.68, 3.0) in robust.corners()
+    # realistic runs: the rig's hardware, each with its own noise seed and its own plant
+    real = [c for c in a if c.tag.startswith("realistic")]
+    assert len({c.scenario.seed for c in real}) == len(real)
+    assert all(c.plant is not None and c.scenario.motor_lag for c in real)
+    # another seed: other plants, starts and noise
+    other = robust.cases(dataclasses.replace(cs, seed=cs.seed + 1))
+    assert [c.seed for c in other if c.plant] != [c.seed for c in a if c.plant]
+    assert other[4].scenario.initial_angles_rad != a[4].scenario.initial_angles_rad
+
+
+def _summary(failures: int, p90: float) -> SetSummary:
+    return SetSummary(runs=10, failures=failures, itse_median=p90 / 2, itse_p90=p90,
+                      itse_p95=p90, itse_max=p90, worst_final_error_rad=0.0, reasons=())
+
+
+def test_score_ranks_fewer_failures_first():
+    feasible_but_slow = robust.score(_summary(0, 500.0))
+    one_failure_fast = robust.score(_summary(1, 1e-3))
+    assert feasible_but_slow < one_failure_fast < robust.score(_summary(2, 1e-3))
+    assert robust.score(_summary(0, 0.1)) < feasible_but_slow
+    nothing = robust.score(_summary(10, math.nan))
+    assert nothing > robust.score(_summary(10, 1e3))
+
+
+def test_tuner_keeps_the_zero_failure_constraint():
+    """Runs whose configuration has q_angle above a cap are declared failed (as a stop
+    would): the search visits such candidates, and never returns one."""
+    start = {"q_angle": 1.0e4, "q_yaw": 1.0e4, "q_rate": 1.0e2, "q_yaw_rate": 1.0e2,
+             "q_integral": 1.0e2}
+    cap = 2.0e4
+    base = robust.sweep_runner(workers=1)
+
+    def runner(jobs):
+        rows = base(jobs)
+        out = []
+        for j, r in zip(jobs, rows):
+            if dict(j.config)["q_angle"] > cap:
+                r = {**r, "status": "limit-hit"}
+            out.append(r)
+        return out
+
+    settings = robust.RobustSettings(generations=3, popsize=4, sigma0=0.3, seed=3,
+                                     design=SMALL, validation=dataclasses.replace(SMALL, seed=6))
+    r = robust.tune_robust("lqr", start, settings, runner=runner)
+    assert r.design.failures == 0 and r.params["q_angle"] <= cap
+    assert r.params["integral"] is True  # the robust options are fixed
+    assert r.validation.runs == len(robust.cases(settings.validation))
+    # the constraint was active: some candidates crossed the cap and failed
+    assert any(s >= robust.FAILURE_PENALTY for g in r.generations for s in g.scores)
+    assert robust.score(r.design) <= robust.score(r.start_design)
+    assert r.runs == r.candidates * len(robust.cases(SMALL)) + r.validation.runs
+    # deterministic given the seeds
+    again = robust.tune_robust("lqr", start, settings, runner=runner)
+    assert again.params == r.params and again.design == r.design
+
+
+def test_entry_round_trips_through_the_gains_file(tmp_path):
+    s = summarize([{"status": "ok", "itse": 0.5, "max_final_error_rad": 0.001},
+                   {"status": "limit-hit", "itse": 0.1, "max_final_error_rad": 3.0}])
+    res = robust.RobustResult(
+        controller="lqr", params={"integral": True, "q_angle": 123.4}, design=s,
+        validation=s, start_params={"integral": True, "q_angle": 1.0}, start_design=s,
+        generations=(robust.Generation(0, 2e6, 1e6 + 0.5, 1, (2e6, 1e6 + 0.5)),),
+        candidates=3, runs=6, wall_s=1.25, settings=robust.RobustSettings())
+    path = tmp_path / "robust.toml"
+    robust.write_robust({"lqr": res}, path)
+    assert tuned_params("lqr", path) == {"integral": True, "q_angle": 123.4}
+    stored = read_tuned_raw(path)["lqr"]
+    assert stored["design"]["failures"] == 1 and stored["design"]["reasons"] == "limit-hit: 1"
+    assert robust.same_entry(stored, robust.entry(res))
+    assert not robust.same_entry(stored, robust.entry(dataclasses.replace(res, runs=7)))
+    assert robust.same_entry(stored, robust.entry(dataclasses.replace(res, wall_s=9.0)))
+
+
+@pytest.mark.parametrize("bad, match", [
+    (dict(plants=-1), "plants = -1"), (dict(corners=3), "corners = 3"),
+    (dict(duration_s=0.0), "duration_s = 0.0"), (dict(sigma=2.0), "spread"),
+    (dict(start_bounds=(0.1, 0.1)), "start_bounds")])
+def test_case_set_rejects_bad_values(bad, match):
+    with pytest.raises(QuadrigError, match=match):
+        robust.CaseSet(**bad)
