@@ -10,6 +10,7 @@ import pytest
 
 from quadrig_mj.cli.main import main
 from quadrig_mj.report.reproduction import TABLES, load_paper_reference
+from quadrig_mj.report.robustness import HEADING as ROBUSTNESS_HEADING
 
 from conftest import REPO
 
@@ -19,9 +20,17 @@ DOCS_DIR = REPO / "docs"
 
 @pytest.fixture(scope="module")
 def regenerated(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    # --mc 0: without the robustness section, whose 1,000 plants x 2 gain sets take about
+    # an hour (tests/test_report_robustness.py runs it on a few plants)
     out = tmp_path_factory.mktemp("docs")
-    assert main(["compare", "--out-dir", str(out)]) == 0
+    assert main(["compare", "--out-dir", str(out), "--mc", "0"]) == 0
     return out
+
+
+def without_robustness(md: str) -> str:
+    """``reproduction.md`` without its robustness section (the last one, when present)."""
+    head, sep, _ = md.partition(f"\n{ROBUSTNESS_HEADING}")
+    return head + "\n" if sep else md
 
 
 @pytest.mark.parametrize("name", [f"{t.key}.csv" for t in TABLES] + ["reproduction.md"])
@@ -29,8 +38,12 @@ def test_committed_tables_are_what_the_code_produces(regenerated: Path, name: st
     # The simulation is deterministic and the files hold every number rounded (CSV: 5
     # significant digits, markdown: as printed), so regenerating gives the same text; a
     # difference means the code, model, scenarios or tuned gains changed without
-    # `quadrig compare` being rerun.
-    assert (regenerated / name).read_text() == (DOCS_DIR / name).read_text(), (
+    # `quadrig compare` being rerun. The robustness section is left out of the comparison
+    # (regenerated with --mc 0).
+    committed = (DOCS_DIR / name).read_text()
+    if name == "reproduction.md":
+        committed = without_robustness(committed)
+    assert (regenerated / name).read_text() == committed, (
         f"docs/{name} is stale: run `quadrig compare --docs`")
 
 

@@ -14,6 +14,14 @@ reproduction.md into ./compare/ (or --out-dir DIR; --docs: into the source check
 docs/, which is how the committed docs are regenerated). Controllers use their tuned
 parameters (controllers/tuned.toml) where it has an entry, else their defaults.
 --controllers LIST picks the controllers (default: every registered one).
+
+The report also gets a robustness section (robustness.csv, fig_realistic_robust.png and a
+section of reproduction.md; quadrig_mj/report/robustness.py): per controller and gain set
+(paper, robust), the failures among --mc N Monte-Carlo plants (default 1000, sigma 0.1,
+seed 20261216), median and 95th-percentile ITSE, worst final error, and the status and
+final error on realistic, uncertain and each fault scenario; the figure shows the robust
+gains on realistic. Those runs take most of the time (about an hour on 2 cores with the
+default 1000 plants); --mc 0 leaves the section out.
 """
 
 from __future__ import annotations
@@ -50,6 +58,12 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="with --scenario: tuned parameters or the defaults")
     p.add_argument("--json", action="store_true",
                    help="with --scenario: print exactly one JSON object on stdout")
+    p.add_argument("--mc", type=int, default=None, metavar="N",
+                   help="report: Monte-Carlo plants of the robustness section (default "
+                   "1000; 0: no robustness section)")
+    p.add_argument("--workers", type=int, default=None,
+                   help="report: worker processes of the robustness runs (default: all "
+                   "cores)")
     from quadrig_mj.cli.recording import add_arguments
     add_arguments(p, many=True)
     p.set_defaults(func=run)
@@ -62,9 +76,13 @@ def run(args: argparse.Namespace) -> int:
         if args.out_dir is not None or args.docs:
             raise QuadrigError("compare: --out-dir and --docs write the paper's report; they "
                                "do not go with --scenario (recordings: --record-dir)")
+        if args.mc is not None or args.workers is not None:
+            raise QuadrigError("compare: --mc and --workers go with the report (without "
+                               "--scenario)")
         return run_scenarios(args, args.scenario, args.gains, args.json)
     if args.json or args.gains != "tuned":
         raise QuadrigError("compare: --json and --gains go with --scenario")
+    mc = robustness_plants(args)
 
     if args.docs:
         from quadrig_mj.resources import checkout_docs_dir
@@ -79,8 +97,9 @@ def run(args: argparse.Namespace) -> int:
     names = controller_list(args.controllers)
     mapper, notes = recording_mapper(args)
     outputs = report.run_all(mapper, names)
+    rob_files, sections = robustness_section(args, names, mc, out_dir)
     t_sim = time.perf_counter() - t0
-    written = report.write_report(outputs, out_dir)
+    written = report.write_report(outputs, out_dir, sections) + rob_files
     for (scenario, controller), out in outputs.items():
         m = out.metrics
         print(f"{scenario:<10} {controller:<24} ITSE {m.itse:10.5g} rad^2 s^2  effort "
@@ -92,6 +111,39 @@ def run(args: argparse.Namespace) -> int:
     print(f"{len(outputs)} runs in {t_sim:.1f} s, report in "
           f"{time.perf_counter() - t0 - t_sim:.1f} s")
     return 0
+
+
+def robustness_plants(args: argparse.Namespace) -> int:
+    """The --mc plants of the robustness section (checked before any run)."""
+    from quadrig_mj import limits
+    from quadrig_mj.studies.robustness import GOAL_MC_N
+
+    mc = GOAL_MC_N if args.mc is None else args.mc
+    limits.check_count("--mc", mc, limits.MAX_SWEEP_PLANTS, minimum=0)
+    if args.workers is not None:
+        limits.check_count("--workers", args.workers, limits.MAX_WORKERS)
+    return mc
+
+
+def robustness_section(args: argparse.Namespace, names: list[str], mc: int,
+                       out_dir: Path) -> tuple[list[Path], list[str]]:
+    """Run the robustness study (``mc`` plants; 0: none), print its table, write its CSV
+    and figure; return the files and the markdown section of reproduction.md."""
+    if mc == 0:
+        return [], []
+    from quadrig_mj.report import robustness as rob
+
+    print(f"robustness: {len(names)} controllers x {len(rob.GAIN_SETS)} gain sets x {mc} "
+          "plants and the scenarios", file=sys.stderr)
+    evs = rob.study(names, mc, workers=args.workers)
+    for (c, g), ev in evs.items():
+        s = ev.groups["mc"]
+        bad = [f"{n} {r.status}" + ("" if r.regulated else " off level")
+               for n, r in ev.scenarios.items() if r.failure]
+        print(f"robustness {c:<24} {g:<7} MC {s.failures}/{s.runs} failed, ITSE median "
+              f"{s.itse_median:.4g} p95 {s.itse_p95:.4g} rad^2 s^2; "
+              + (f"failed: {', '.join(bad)}" if bad else "every scenario ok and regulated"))
+    return rob.write_robustness(evs, out_dir, names)
 
 
 def run_scenarios(args: argparse.Namespace, names: list[str], gains: str,

@@ -21,13 +21,17 @@ display needed); the format follows the file's suffix (``.png`` or ``.svg``).
 (one row per recorded state), ``commands`` (one row per control command, with the
 controller's ``info``) and ``run`` (the metadata, one ``key,value`` row each), as CSV or
 Parquet (pyarrow).
+
+:func:`plot_runs_with_saturation` draws runs of the scripted API side by side (angles;
+rotor speeds commanded against actual with the saturated periods shaded): the robustness
+figure of ``quadrig compare``.
 """
 
 from __future__ import annotations
 
 import io
 import json
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -140,6 +144,59 @@ def plot_recordings(recs: Sequence[Any], path: str | Path, force: bool = False,
     plt.close(fig)
     with AtomicOutput(path, force) as out:
         out.file.write(buf.getvalue())
+    return path
+
+
+def plot_runs_with_saturation(runs: Mapping[str, Any], path: str | Path,
+                              limits: tuple[float, float], title: str = "",
+                              force: bool = False) -> Path:
+    """One column per run (``{label: RunOutput}``, e.g. one per controller): the angles
+    phi, theta, psi [rad] on top; below, the four rotor speeds [rad/s] commanded (solid)
+    against actual (dotted), the rotor ``limits`` (min, max) dashed and the control periods
+    in which a limit cut the command shaded. PNG, written atomically."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    if not runs:
+        raise QuadrigError("plot: no run given")
+    n = len(runs)
+    fig, ax = plt.subplots(2, n, figsize=(3.6 * n + 1.0, 6.4), sharex=True, squeeze=False)
+    for k, (label, out) in enumerate(runs.items()):
+        t = out.t
+        tc = t[:len(out.omega_cmd)]
+        dt = float(t[1] - t[0]) if len(t) > 1 else 0.0
+        for i in range(3):
+            ax[0, k].plot(t, out.angles[:, i], color=_TAB[i], lw=1.1, label=AXES[i])
+        for j in range(4):
+            ax[1, k].plot(tc, out.omega_cmd[:, j], color=_TAB[j], lw=0.8, label=f"Ω{j + 1}")
+            ax[1, k].plot(t, out.omega[:, j], color=_TAB[j], lw=0.8, ls=":",
+                          label="actual (dotted)" if j == 0 else None)
+        for m, (a, b) in enumerate(_intervals(tc, out.saturated, dt)):
+            ax[1, k].axvspan(a, b, color="0.5", alpha=0.2, lw=0,
+                             label="saturated" if m == 0 else None)
+        for lim in limits:
+            ax[1, k].axhline(float(lim), color="k", lw=0.6, ls="--")
+        sat = float(out.metrics.saturated_share)
+        ax[0, k].set_title(f"{label}: {out.metrics.status}, saturated {sat:.0%}", fontsize=9)
+        ax[0, k].axhline(0.0, color="k", lw=0.4)
+        ax[1, k].set_xlabel("t [s]")
+        for a in ax[:, k]:
+            a.grid(alpha=0.3)
+    ax[0, 0].set_ylabel("angle [rad]")
+    ax[1, 0].set_ylabel("rotor speed [rad/s]")
+    ax[0, 0].legend(fontsize=7, loc="upper right")
+    ax[1, 0].legend(fontsize=6, loc="lower right", ncol=2)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=100, metadata={"Software": None})
+    plt.close(fig)
+    path = Path(path)
+    with AtomicOutput(path, force) as f:
+        f.file.write(buf.getvalue())
     return path
 
 

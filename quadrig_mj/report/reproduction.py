@@ -364,8 +364,11 @@ def ranking_comparison(rows: Sequence[Mapping[str, Any]]) -> str:
             f"(quoted) {paper.replace(' < ', ', ')}: {verdict}.")
 
 
-def write_report(outputs: Mapping[tuple[str, str], RunOutput], out_dir: Path) -> list[Path]:
-    """Write the CSV tables, the figures and ``reproduction.md`` into ``out_dir``."""
+def write_report(outputs: Mapping[tuple[str, str], RunOutput], out_dir: Path,
+                 sections: Sequence[str] = ()) -> list[Path]:
+    """Write the CSV tables, the figures and ``reproduction.md`` into ``out_dir``;
+    ``sections``: further markdown lines for the end of ``reproduction.md`` (the robustness
+    section, :mod:`quadrig_mj.report.robustness`)."""
     from quadrig_mj.sim.metrics import SETTLE_TOL_RAD
     from quadrig_mj.studies.tuning import CORNERS
 
@@ -427,6 +430,7 @@ def write_report(outputs: Mapping[tuple[str, str], RunOutput], out_dir: Path) ->
                f"Σ|Ω_cmd − Ω_ss| of every controller on `{t.scenario}`. CSV: "
                f"[`{t.key}.csv`]({t.key}.csv).", ""]
     md += ["## What differs from the paper, and why", ""] + discussion(outputs, rows_by_table)
+    md += ([""] + list(sections)) if sections else []
     p = out_dir / "reproduction.md"
     write_output(p, "\n".join(md).rstrip() + "\n", True)
     written.append(p)

@@ -1,0 +1,143 @@
+"""The robustness section of ``quadrig compare``'s report (issue 10, item 6).
+
+Per controller and gain set (``paper`` and ``robust``), from one study run
+(:func:`quadrig_mj.studies.robustness.evaluate`, without the start grid): the Monte-Carlo
+failures out of N plants, median and 95th-percentile ITSE over the plants that did not
+fail, the worst final error, and the status and final error on ``realistic``,
+``uncertain`` and each fault scenario. Written as ``robustness.csv`` (every number) and a
+markdown section appended to ``reproduction.md``; plus ``fig_realistic_robust.png``: the
+robust gains on ``realistic``, per controller, the angles and the rotor speeds commanded
+against actual, with the control periods a rotor limit cut the command shaded.
+
+The study's definitions (what fails, the plants, the seed) are
+:mod:`quadrig_mj.studies.robustness`'s; nothing here counts or runs anything else.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+from quadrig_mj.outputs import write_output
+from quadrig_mj.sim.metrics import SETTLE_TOL_RAD
+from quadrig_mj.studies import robustness as rb
+
+#: The gain sets of the table.
+GAIN_SETS = ("paper", "robust")
+#: The gain set and scenario of the figure.
+FIGURE_GAINS, FIGURE_SCENARIO = "robust", "realistic"
+CSV_FILE, FIGURE_FILE = "robustness.csv", "fig_realistic_robust.png"
+#: The section's heading in reproduction.md (its last section).
+HEADING = "## Robustness: random plants, the realistic rig and its faults"
+
+
+def study(names: Sequence[str], mc_n: int, workers: int | None = None,
+          progress: bool | None = None) -> dict[tuple[str, str], rb.Evaluation]:
+    """The report's runs: every controller with both gain sets, ``mc_n`` plants (seed
+    :data:`~quadrig_mj.studies.robustness.MC_SEED`) and the scenarios, no start grid."""
+    return rb.evaluate(list(names), GAIN_SETS, mc_n=mc_n, starts=(), workers=workers,
+                       progress=progress)
+
+
+def table_rows(evs: Mapping[tuple[str, str], rb.Evaluation]) -> list[dict[str, Any]]:
+    """One row per controller and gain set: the Monte-Carlo summary, then per scenario its
+    status, final error [rad], ITSE [rad^2 s^2] and saturated share [1]."""
+    rows = []
+    for (c, g), ev in evs.items():
+        s = ev.groups[rb.MC_GROUP]
+        row: dict[str, Any] = {
+            "controller": c, "gains": g, "mc_plants": s.runs, "mc_failures": s.failures,
+            "mc_failure_reasons": "; ".join(f"{k} {n}" for k, n in s.reasons),
+            "mc_itse_median_rad2_s2": s.itse_median, "mc_itse_p95_rad2_s2": s.itse_p95,
+            "mc_worst_final_error_rad": s.worst_final_error_rad}
+        for name, r in ev.scenarios.items():
+            row[f"{name}_status"] = r.status
+            row[f"{name}_final_error_rad"] = r.max_final_error_rad
+            row[f"{name}_itse_rad2_s2"] = r.itse
+            row[f"{name}_saturated_share"] = r.saturated_share
+        rows.append(row)
+    return rows
+
+
+def _num(v: float, fmt: str) -> str:
+    return format(v, fmt) if math.isfinite(v) else "-"
+
+
+def markdown_table(rows: Sequence[Mapping[str, Any]], scenarios: Sequence[str]) -> str:
+    head = ("| Controller | gains | MC failures | ITSE median [rad² s²] | ITSE p95 [rad² s²] "
+            "| p95 / median | worst final error [rad] | "
+            + " | ".join(f"`{s}`" for s in scenarios) + " |")
+    lines = [head, "|" + "---|" * head.count(" |")]
+    for r in rows:
+        med, p95 = r["mc_itse_median_rad2_s2"], r["mc_itse_p95_rad2_s2"]
+        cells = [r["controller"], r["gains"],
+                 f"{r['mc_failures']}/{r['mc_plants']}"
+                 + (f" ({r['mc_failure_reasons']})" if r["mc_failure_reasons"] else ""),
+                 _num(med, ".3g"), _num(p95, ".3g"),
+                 _num(p95 / med if med > 0 else math.nan, ".2f"),
+                 _num(r["mc_worst_final_error_rad"], ".2e")]
+        cells += [f"{r[f'{s}_status']}, {_num(r[f'{s}_final_error_rad'], '.1e')}"
+                  for s in scenarios]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def markdown_section(evs: Mapping[tuple[str, str], rb.Evaluation],
+                     rows: Sequence[Mapping[str, Any]], figure: bool) -> list[str]:
+    """The report's robustness section (markdown lines)."""
+    ev = next(iter(evs.values()))
+    n = ev.groups[rb.MC_GROUP].runs
+    scenarios = list(ev.scenarios)
+    lines = [
+        HEADING, "",
+        f"Not in the paper. Each controller with the `paper` gains (the tables above) and "
+        f"the `robust` gains, run by `quadrig_mj/studies/robustness.py` (the goals of "
+        f"issue 10 are measured by `scripts/goals.py` from the same code). **Monte Carlo**: "
+        f"{n} plants around `{rb.MC_SCENARIO}`, each of Ix, Iy, Iz, Jp, b, d multiplied by "
+        f"exp(σz), z ~ N(0, 1), σ = {ev.sigma:g} (as `quadrig sweep`), plant i drawn from "
+        f"child i of seed {ev.mc_seed} (a seed the tuners never use), the same plants for "
+        f"every controller. A run **fails** when it does not end with status ok or ends "
+        f"more than {SETTLE_TOL_RAD:g} rad from level on any angle; the ITSE statistics "
+        "are over the plants that did not fail. Then one run on each scenario (horizon "
+        "10 s; faults from 3 s; `docs/hardware.md`): each cell gives the status and the "
+        f"final error [rad]; after `rotor_loss` and `torque_step` a final error within "
+        f"{SETTLE_TOL_RAD:g} rad means back at level (integral action), and `sensor_dropout` "
+        "is survived when its status is ok. Every number, with the ITSE and saturated "
+        f"share of each scenario run: [`{CSV_FILE}`]({CSV_FILE}).", "",
+        markdown_table(rows, scenarios), ""]
+    if figure:
+        lines += [f"![robust gains on {FIGURE_SCENARIO}]({FIGURE_FILE})", "",
+                  f"*The `{FIGURE_GAINS}` gains on `{FIGURE_SCENARIO}`*: per controller, the "
+                  "angles φ, θ, ψ and the four rotor speeds, commanded (solid) against "
+                  "actual (dotted: the motor lag), with the control periods in which a rotor "
+                  "limit cut the command shaded and the limits dashed.", ""]
+    return lines
+
+
+def figure_runs(names: Sequence[str]) -> dict[str, Any]:
+    """The figure's runs: every controller with the robust gains on ``realistic``, in one
+    closed loop (:func:`quadrig_mj.api.run_many`)."""
+    from quadrig_mj.api import run_many
+
+    outs = run_many([FIGURE_SCENARIO] * len(names), list(names),
+                    gains=rb.gain_set(FIGURE_GAINS))
+    return dict(zip(names, outs))
+
+
+def write_robustness(evs: Mapping[tuple[str, str], rb.Evaluation], out_dir: Path,
+                     names: Sequence[str]) -> tuple[list[Path], list[str]]:
+    """Write ``robustness.csv`` and the figure into ``out_dir``; return the files and the
+    markdown section for ``reproduction.md``."""
+    from quadrig_mj.report.plots import plot_runs_with_saturation
+    from quadrig_mj.report.reproduction import csv_text
+    from quadrig_mj.sim.scenarios import controllers_model, load_scenario
+
+    rows = table_rows(evs)
+    csv_path = write_output(out_dir / CSV_FILE, csv_text(rows), True)
+    model = controllers_model(load_scenario(FIGURE_SCENARIO).scenario)
+    fig = plot_runs_with_saturation(
+        figure_runs(names), out_dir / FIGURE_FILE, (model.omega_min, model.omega_max),
+        title=f"{FIGURE_GAINS} gains on {FIGURE_SCENARIO}", force=True)
+    return [csv_path, fig], markdown_section(evs, rows, figure=True)
