@@ -14,7 +14,7 @@ from quadrig_mj.studies.tuning import read_tuned_raw, tuned_params
 
 # A cheap problem: small starts, 3 s, two Monte-Carlo plants and the uncertain plant.
 SMALL = robust.CaseSet(seed=5, plants=2, realistic=0, corners=0, faults=(), duration_s=3.0,
-                       start_bounds=(0.2, 0.2, 0.2))
+                       start_bounds=(0.2, 0.2, 0.2), stress=False)
 
 
 def test_case_sets_are_seeded_and_span_the_start_box():
@@ -22,7 +22,7 @@ def test_case_sets_are_seeded_and_span_the_start_box():
     a, b = robust.cases(cs), robust.cases(cs)
     assert [(c.tag, c.scenario, c.seed) for c in a] == [(c.tag, c.scenario, c.seed) for c in b]
     tags = [c.tag for c in a]
-    assert len(a) == 4 + cs.plants + 1 + cs.realistic + len(cs.faults)
+    assert len(a) == 4 + cs.plants + 2 + 1 + cs.realistic + len(cs.faults)
     assert {"uncertain", "torque_step", "rotor_loss", "stops"} <= set(tags)
     lim = robust.START_BOUNDS
     for c in a:
@@ -35,6 +35,11 @@ def test_case_sets_are_seeded_and_span_the_start_box():
     real = [c for c in a if c.tag.startswith("realistic")]
     assert len({c.scenario.seed for c in real}) == len(real)
     assert all(c.plant is not None and c.scenario.motor_lag for c in real)
+    # the stress plants: 2 sigma along the yaw-kick direction Jp sqrt(b) / (Iz d), both ways
+    kick, slug = (next(c for c in a if c.tag == t) for t in ("stress-kick", "stress-sluggish"))
+    p, q = kick.scenario.perturbation, slug.scenario.perturbation
+    assert p.jp * p.b ** 0.5 / (p.inertia[2] * p.d) == pytest.approx(math.exp(0.7))
+    assert q.jp * q.b ** 0.5 / (q.inertia[2] * q.d) == pytest.approx(math.exp(-0.7))
     # another seed: other plants, starts and noise
     other = robust.cases(dataclasses.replace(cs, seed=cs.seed + 1))
     assert [c.seed for c in other if c.plant] != [c.seed for c in a if c.plant]

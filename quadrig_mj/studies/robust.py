@@ -21,6 +21,15 @@ on, each case a run at rest from a start inside ``|phi|, |theta| <= 0.68 rad``,
   onto itself), and the paper gains' runs from mirrored corners agree to 4 digits;
 * ``plants`` Monte-Carlo plants of the sweep's spread at ``sigma`` (0.1), each from a
   random start;
+* two *stress* plants at ``stress_sigmas`` (2) standard deviations of the spread along the
+  direction that matters most (``stress = True``): the spin-up kick of the yaw command
+  on the frame scales as ``Jp sqrt(b) / (Iz d)`` (``c = Jp / (2 d Omega_ss)`` with
+  ``Omega_ss ~ 1 / sqrt(b)``, per unit of ``Iz``; docs/controllers.md), so one plant has
+  Iz, Ix, Iy and d low and Jp and b high by ``exp(2 sigma)`` (kick x2.0 = exp(0.7), past
+  the 1-in-1000 tail of the spread, exp(3.1 * 0.18) = 1.75), the other the opposite
+  (sluggish, weak authority), each from the corner start ``(0.68, 0.68, 3.0)``. Random
+  plants alone miss that tail: the first robust LQR, tuned without them, failed on
+  1 plant in 100 (Iz x0.73) in a limit cycle on the rotor limits;
 * the ``uncertain`` plant, from a random start;
 * ``realistic`` runs (encoders, estimated rates, delay, PWM levels, motor lag) with their
   own noise seeds, each on a Monte-Carlo plant and from a random start;
@@ -57,6 +66,7 @@ import numpy as np
 
 import quadrig_controllers as qc
 from quadrig_mj.errors import QuadrigError
+from quadrig_mj.plant.model import Perturbation
 from quadrig_mj.resources import CONTROLLERS, resource_path
 from quadrig_mj.sim.scenario import Scenario
 from quadrig_mj.sim.scenarios import load_scenario
@@ -91,6 +101,8 @@ class CaseSet:
     corners: int = 4
     uncertain: bool = True
     faults: tuple[str, ...] = FAULT_CASES
+    stress: bool = True
+    stress_sigmas: float = 2.0
     #: Bounds of the starts [rad] (the corners and the random starts).
     start_bounds: tuple[float, float, float] = START_BOUNDS
 
@@ -158,6 +170,12 @@ def cases(cs: CaseSet) -> list[Case]:
         out.append(Case(f"plant{i}", scenario("nominal", name=f"plant{i}",
                                               initial_angles_rad=start()),
                         plant=spread, seed=next(plant_seeds)))
+    if cs.stress:
+        k = math.exp(cs.stress_sigmas * cs.sigma)
+        for tag, f in (("stress-kick", 1.0 / k), ("stress-sluggish", k)):
+            pert = Perturbation(inertia=(f, f, f), jp=1.0 / f, b=1.0 / f, d=f)
+            out.append(Case(tag, scenario("nominal", name=tag, perturbation=pert,
+                                          initial_angles_rad=corners(cs.start_bounds)[0])))
     if cs.uncertain:
         out.append(Case("uncertain", scenario("uncertain", initial_angles_rad=start())))
     for i in range(cs.realistic):
