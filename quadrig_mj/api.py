@@ -5,7 +5,7 @@ Example::
     from quadrig_mj import api
 
     spec = api.load_scenario("nominal", initial_angles_rad=(0.2, 0.0, 0.0), duration_s=5.0)
-    out = api.run(spec, "lqr")               # tuned gains from controllers/tuned.toml
+    out = api.run(spec, "lqr")               # the robust gains (gains="paper", "defaults", FILE)
     out.t, out.angles, out.omega_cmd         # numpy arrays [s], [rad], [rad/s]
     out.metrics.itse                         # [rad^2 s^2], see quadrig_mj.sim.metrics
 
@@ -26,7 +26,8 @@ from quadrig_mj.errors import QuadrigError
 from quadrig_mj.sim.loop import Observer, Result, run_batch
 from quadrig_mj.sim.metrics import Metrics, compute
 from quadrig_mj.sim.scenarios import ScenarioSpec, controllers_model, load_scenario as _load
-from quadrig_mj.studies.tuning import GAINS, controller_config, make_controller  # noqa: F401
+from quadrig_mj.studies.tuning import (GAINS, GainSet, Gains, controller_config,  # noqa: F401
+                                      gain_set, make_controller)
 
 def load_scenario(name_or_path: str | Path = "nominal", *,
                   initial_angles_rad: Sequence[float] | None = None,
@@ -42,10 +43,14 @@ def load_scenario(name_or_path: str | Path = "nominal", *,
 
 @dataclass(frozen=True)
 class RunOutput:
-    """A finished run: the raw :class:`Result`, its :class:`Metrics` and array views."""
+    """A finished run: the raw :class:`Result`, its :class:`Metrics` and array views;
+    ``gains_used``: which gains a controller given by name ran with, in words
+    (:meth:`GainSet.source`: says when the set had no entry and the defaults ran; empty
+    for a controller object)."""
 
     result: Result
     metrics: Metrics
+    gains_used: str = ""
 
     @property
     def t(self) -> np.ndarray:
@@ -78,7 +83,7 @@ class RunOutput:
 
 
 def run(spec: ScenarioSpec | str | Path = "nominal", controller: Any = "lqr", *,
-        config: Mapping[str, Any] | None = None, gains: str = "tuned",
+        config: Mapping[str, Any] | None = None, gains: Gains = None,
         observers: Sequence[Observer] = ()) -> RunOutput:
     """Simulate one run and compute its metrics.
 
@@ -91,13 +96,17 @@ def run(spec: ScenarioSpec | str | Path = "nominal", controller: Any = "lqr", *,
         (the batch interface of :class:`quadrig_controllers.base.Controller`, or a scalar
         ``update(t, x, omega) -> Command`` with ``reset()``); ``config``/``gains`` apply to
         names only.
+    gains:
+        ``"robust"`` (None: the default), ``"paper"``, ``"defaults"`` or a gains file's
+        path (:func:`gain_set`); a controller the set has no entry for runs on its
+        defaults (:meth:`GainSet.source` says so).
     """
     return run_many([spec], [controller], config=config, gains=gains,
                     observers=[observers])[0]
 
 
 def run_many(specs: Sequence[ScenarioSpec | str | Path], controllers: Sequence[Any], *,
-             config: Mapping[str, Any] | None = None, gains: str = "tuned",
+             config: Mapping[str, Any] | None = None, gains: Gains = None,
              observers: Sequence[Sequence[Observer]] | None = None) -> list[RunOutput]:
     """Simulate ``controllers[i]`` on ``specs[i]`` for every i, all in one closed loop
     (:func:`quadrig_mj.sim.loop.run_batch`): the same results as one :func:`run` each,
@@ -107,9 +116,11 @@ def run_many(specs: Sequence[ScenarioSpec | str | Path], controllers: Sequence[A
         raise QuadrigError(f"run_many: {len(specs)} scenarios but {len(controllers)} "
                            "controllers")
     specs = [s if isinstance(s, ScenarioSpec) else _load(s) for s in specs]
+    gains = gain_set(gains)  # the file read and checked once
     shared: dict[tuple, Any] = {}
-    ctls = []
+    ctls, used = [], []
     for spec, c in zip(specs, controllers):
+        used.append(gains.source(c, spec) if isinstance(c, str) else "")
         if isinstance(c, str):
             cfg = controller_config(c, spec, config, gains)
             model = controllers_model(spec.scenario)
@@ -127,5 +138,5 @@ def run_many(specs: Sequence[ScenarioSpec | str | Path], controllers: Sequence[A
         else:
             ctls.append(c)
     results = run_batch([s.scenario for s in specs], ctls, observers=observers)
-    return [RunOutput(result=r, metrics=compute(r, controllers_model(s.scenario).omega_hover))
-            for s, r in zip(specs, results)]
+    return [RunOutput(result=r, metrics=compute(r, controllers_model(s.scenario).omega_hover),
+                      gains_used=u) for s, r, u in zip(specs, results, used)]

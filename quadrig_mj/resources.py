@@ -1,7 +1,7 @@
 """The files quadrig ships with, found as package data through :mod:`importlib.resources`.
 
 The source tree keeps them in top-level folders (``models/``, ``scenarios/``,
-``controllers/tuned.toml``, ``docs/paper_reference.toml``); ``pyproject.toml`` maps each
+``controllers/gains/*.toml``, ``docs/paper_reference.toml``); ``pyproject.toml`` maps each
 folder to a package (``quadrig_models``, ``quadrig_scenarios``, ``quadrig_controllers``,
 ``quadrig_docs``), so the same lookup works from a checkout, an editable install and a
 wheel installed anywhere. Nothing here writes: outputs go to the current directory or where
@@ -20,7 +20,7 @@ from quadrig_mj.errors import QuadrigError
 MODELS = "quadrig_models"
 #: Package that holds the built-in ``*.toml`` scenarios (source folder ``scenarios/``).
 SCENARIOS = "quadrig_scenarios"
-#: Package that holds ``tuned.toml`` (source folder ``controllers/``).
+#: Package that holds the gain sets ``gains/*.toml`` (source folder ``controllers/``).
 CONTROLLERS = "quadrig_controllers"
 #: Package that holds ``paper_reference.toml`` (source folder ``docs/``).
 DOCS = "quadrig_docs"

@@ -57,6 +57,10 @@ from quadrig_mj.sim.scenarios import controllers_model, load_scenario  # noqa: E
 from quadrig_mj.studies import engine, sweep  # noqa: E402
 from quadrig_mj.studies.tuning import controller_config  # noqa: E402
 
+#: The gains of every benched controller: the `paper` set, as in docs/performance.md
+#: (the cost of a control step depends on the gains, e.g. gain scheduling's Newton steps).
+GAINS = "paper"
+
 CONTROLLERS = ("lqr", "gain-scheduled", "feedback-linearization", "sliding-mode")
 GOALS = {**{f"sweep_vs_engine_limit_{c.replace('-', '_')}": (">=", 0.5 if c == "gain-scheduled"
                                                                 else 0.8)
@@ -123,7 +127,7 @@ def single_run_us(spec, repeat: int) -> float:
     sc = spec.scenario
     rig = sc.build_rig()
     n = sc.control_steps() * sc.substeps(rig.model.opt.timestep)
-    cfg = controller_config("lqr", spec)
+    cfg = controller_config("lqr", spec, gains=GAINS)
     model = controllers_model(sc)
     return best(lambda: simulate(sc, qc.make("lqr", model, cfg), rig=rig), repeat) / n * 1e6
 
@@ -178,7 +182,7 @@ def ivp_comparison(spec, duration: float, repeat: int) -> dict[str, Any]:
     sc = dataclasses.replace(spec.scenario, duration_s=duration)
     rig = sc.build_rig()
     model = controllers_model(sc)
-    cfg = controller_config("lqr", spec)
+    cfg = controller_config("lqr", spec, gains=GAINS)
     dt, n = sc.control_period_s, sc.control_steps()
     x0 = np.concatenate([sc.initial_angles_rad, sc.initial_rates_rad_s])
     # MuJoCo's discretization error: the 1 ms run against the same closed loop at 1/20 step.
@@ -249,13 +253,13 @@ def main(argv: list[str] | None = None) -> int:
     ratios: dict[str, Any] = {}
     rates: dict[str, float] = {}
     for name in CONTROLLERS:
-        cfg = controller_config(name, spec)
+        cfg = controller_config(name, spec, gains=GAINS)
         jobs = sweep.monte_carlo_jobs([name], args.runs, 1, sc, configs={name: cfg})
         rate = rates[name] = sweep_steps_s(jobs, cores, args.repeat)
         raw[f"sweep_{name}_steps_s"] = rate
         ratios[f"sweep_vs_engine_limit_{name.replace('-', '_')}"] = rate / limit
     lqr_jobs = sweep.monte_carlo_jobs(["lqr"], args.runs, 1, sc,
-                                      configs={"lqr": controller_config("lqr", spec)})
+                                      configs={"lqr": controller_config("lqr", spec, gains=GAINS)})
     one = raw["sweep_lqr_one_worker_steps_s"] = sweep_steps_s(lqr_jobs, 1, args.repeat)
     ratios["single_run_vs_bare"] = raw["single_run_us_per_step"] / bare
     mc_steps = 1000 * 10.0 * 1000  # 1,000 plants x 10 s at 1 kHz, per controller

@@ -50,7 +50,7 @@ class Clock:
 
 def bench_recording(controller: str, duration: float, repeats: int, tmp: Path) -> dict:
     spec = api.load_scenario("nominal", duration_s=duration)
-    ctrl = api.make_controller(controller, spec)
+    ctrl = api.make_controller(controller, spec, gains="paper")  # as docs/performance.md
     plain, recorded, sizes = [], [], []
     for i in range(repeats):
         with Clock() as c:
@@ -78,7 +78,7 @@ def bench_render(n_frames: int, tmp: Path, repeats: int) -> dict:
     spec = api.load_scenario("nominal", duration_s=4.0)
     path = tmp / "render.mcap"
     with Recorder(path) as rec:
-        simulate(spec.scenario, api.make_controller("lqr", spec), observers=[rec])
+        simulate(spec.scenario, api.make_controller("lqr", spec, gains="paper"), observers=[rec])
     recording = load_recording(path)
     W, H, fps = 320, 240, n_frames / recording.duration_s
     opts = VideoOptions(width=W, height=H, fps=fps, camera="fixed", overlay=True)

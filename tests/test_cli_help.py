@@ -78,3 +78,16 @@ def test_quadrig_help_is_fast_and_imports_no_mujoco() -> None:
     assert r.returncode == 0 and "usage: quadrig" in r.stdout
     # The budget is 0.5 s on an idle machine; the test allows for a loaded CI runner.
     assert wall < 2.0, wall
+
+
+def test_every_command_that_runs_a_controller_takes_gains() -> None:
+    """run, compare, sweep and view: one --gains option (paper|robust|defaults|FILE), the
+    same help text; hover runs an open-loop hover command, no controller gains."""
+    from quadrig_mj.cli.gains import HELP
+
+    subs = _subparsers()
+    for cmd in ("run", "compare", "sweep", "view"):
+        a = next(a for a in subs[cmd]._actions if "--gains" in a.option_strings)
+        assert a.metavar == "paper|robust|defaults|FILE" and a.default is None, cmd
+        assert a.help.startswith(HELP) and "(default " in a.help, cmd
+    assert not any("--gains" in a.option_strings for a in subs["hover"]._actions)

@@ -184,7 +184,8 @@ def test_run_records_by_default_with_metrics(tmp_path, capsys, monkeypatch):
     files = list((tmp_path / "runs").glob("nominal_lqr_*.mcap"))
     assert [str(f.relative_to(tmp_path)) for f in files] == [obj["recording"]]
     rec = load_recording(files[0])
-    assert rec.controller == "lqr" and rec.run["gains"] == "tuned"
+    assert rec.controller == "lqr" and rec.run["gains"] == obj["gains"] == "robust"
+    assert rec.run["gains_used"] == obj["gains_used"] and rec.run["gains_path"] == obj["gains_path"]
     for k in ("itse", "effort", "max_final_error_rad"):
         assert rec.result["metrics"][k] == obj[k]  # the same numbers, exactly
     assert rec.run["controller_config"] == obj["params"] | rec.run["controller_config"]

@@ -90,7 +90,8 @@ def test_bad_scenario_file_one_line_exit_2(tmp_path: Path, capsys: pytest.Captur
     (["--initial", "0.8", "0", "0"], "initial phi = 0.8 rad is outside the joint range"),
     (["--initial", "nan", "0", "0"], "--initial [nan, 0.0, 0.0]"),
     (["--scenario", "nominl"], "scenario 'nominl'"),
-    (["--gains", "best"], "invalid choice: 'best'"),
+    (["--gains", "best"], "gains 'best' is none of paper, robust, defaults and is no such file"),
+    (["--gains", ""], "gains = '' must be one of paper, robust, defaults"),
 ])
 def test_bad_options_one_line_exit_2(capsys: pytest.CaptureFixture[str], args: list[str],
                                      words: str) -> None:
@@ -98,6 +99,60 @@ def test_bad_options_one_line_exit_2(capsys: pytest.CaptureFixture[str], args: l
     cap = capsys.readouterr()
     assert cap.err.startswith("quadrig: ") and cap.err.count("\n") == 1
     assert words in cap.err
+
+
+@pytest.mark.parametrize("text, words", [
+    (None, "is a directory"),                               # --gains DIR
+    ("[lqr\n", "cannot read gains file"),                  # not TOML
+    ("q_angle = 1.0\n", "q_angle = 1.0 is not a [q_angle] table"),
+    ("[lqr]\nq_angle = 1.0\n", "[lqr] lacks a [lqr.params] table"),
+    ("[lqr]\n[lqr.params]\nq_angle = -1.0\n", "q_angle = -1.0 must be > 0"),
+])
+def test_bad_gains_file_one_line_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                        text: str | None, words: str) -> None:
+    """Every bad --gains FILE fails in one line naming the file (or the bad value), before
+    any run."""
+    p = tmp_path / "g.toml"
+    if text is None:
+        p.mkdir()
+    else:
+        p.write_text(text)
+    assert main(["run", "--controller", "lqr", "--gains", str(p), "--no-record"]) == 2
+    cap = capsys.readouterr()
+    assert cap.out == "" and cap.err.startswith("quadrig: ") and cap.err.count("\n") == 1
+    assert words in cap.err and (str(p) in cap.err or "controller lqr" in cap.err)
+
+
+def test_gains_default_robust_and_a_missing_entry_is_said(tmp_path: Path,
+                                                          capsys: pytest.CaptureFixture[str]
+                                                          ) -> None:
+    """Without --gains a run uses the robust set; a set without an entry for the controller
+    runs it on its defaults and says so in the text, the JSON and (gains_used) the MCAP."""
+    from quadrig_mj.studies.tuning import gain_set
+
+    robust = gain_set("robust")
+    obj = _json_run(capsys, "--controller", "lqr", "--duration", "0.2", "--no-record")
+    assert obj["gains"] == "robust" and obj["gains_path"] == str(robust.path)
+    assert obj["params"] == robust.params("lqr")
+    assert ("has no entry for lqr" in obj["gains_used"]) == ("lqr" not in robust.entries)
+    # A file with an entry for another controller only: lqr runs on its defaults, and says so.
+    p = tmp_path / "other.toml"
+    p.write_text("[sliding-mode]\nobjective = 'robust'\n[sliding-mode.params]\nk_phi = 0.3\n")
+    obj = _json_run(capsys, "--controller", "lqr", "--duration", "0.2", "--gains", str(p),
+                    "--no-record")
+    assert obj["params"] == {} and obj["gains"] == "file"
+    assert obj["gains_used"] == f"defaults: file ({p}) has no entry for lqr"
+    assert main(["run", "--controller", "lqr", "--duration", "0.2", "--gains", str(p),
+                 "--no-record"]) == 0
+    assert f"gains: defaults: file ({p}) has no entry for lqr" in capsys.readouterr().out
+    # The named sets: paper's entry, or nothing at all.
+    obj = _json_run(capsys, "--controller", "lqr", "--duration", "0.2", "--gains", "paper",
+                    "--no-record")
+    assert obj["params"] == gain_set("paper").params("lqr") != {}
+    assert obj["gains_used"] == "paper (controllers/gains/paper.toml)"
+    obj = _json_run(capsys, "--controller", "lqr", "--duration", "0.2", "--gains",
+                    "defaults", "--no-record")
+    assert obj["params"] == {} and obj["gains_path"] is None and obj["gains_used"] == "defaults"
 
 
 def test_process_exit_code_is_2(tmp_path: Path) -> None:
@@ -118,7 +173,7 @@ def test_ok_but_mostly_saturated_run_is_flagged(tmp_path, capsys) -> None:
     from quadrig_mj.sim.metrics import SATURATED_SHARE_WARN
 
     args = ["--controller", "feedback-linearization", "--initial", "0.6", "0.6", "0",
-            "--duration", "0.1"]
+            "--duration", "0.1", "--gains", "paper"]  # the paper gains ride the limits
     obj = _json_run(capsys, *args, "--no-record")
     assert obj["status"] == "ok" and obj["saturated_share"] > SATURATED_SHARE_WARN
     assert len(obj["warnings"]) == 1 and "saturated" in obj["warnings"][0]
@@ -163,7 +218,10 @@ def test_compare_prints_recovered_only_with_faults(tmp_path, capsys) -> None:
     base = ["compare", "--scenario", str(calm), "--scenario", str(fault),
             "--controllers", "lqr", "--gains", "defaults", "--no-record"]
     assert main([*base, "--json"]) == 0
-    rows = json.loads(capsys.readouterr().out)["scenarios"]
+    obj = json.loads(capsys.readouterr().out)
+    assert obj["gains"] == "defaults" and obj["gains_path"] is None
+    rows = obj["scenarios"]
+    assert rows["calm"]["lqr"]["gains_used"] == rows["fault"]["lqr"]["gains_used"] == "defaults"
     assert rows["calm"]["lqr"]["recovered"] is None
     assert isinstance(rows["fault"]["lqr"]["recovered"], bool)
     assert rows["calm"]["lqr"]["warnings"] == []
@@ -171,3 +229,17 @@ def test_compare_prints_recovered_only_with_faults(tmp_path, capsys) -> None:
     out = capsys.readouterr().out
     calm_part, fault_part = out.split("scenario fault")
     assert "recovered" not in calm_part and "recovered" in fault_part
+
+
+def test_compare_report_uses_the_paper_gains_only(capsys: pytest.CaptureFixture[str]) -> None:
+    """The reproduction of the seed's tables runs the paper set (the committed docs are
+    checked against it in test_reproduction); any other --gains is refused there in one
+    line, before any run."""
+    from quadrig_mj.report import reproduction
+
+    assert reproduction.GAINS == "paper"
+    assert main(["compare", "--gains", "robust"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--gains go with --scenario" in err and "paper" in err
+    assert main(["compare", "--scenario", "nominal", "--gains", "nope", "--no-record"]) == 2
+    assert "gains 'nope'" in capsys.readouterr().err

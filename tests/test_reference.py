@@ -170,7 +170,7 @@ def test_every_controller_tracks_the_step_scenarios(scenario: str) -> None:
     axis = STEPS[scenario]
     spec = load_scenario(scenario)
     names = list(qc.names())
-    outs = api.run_many([spec] * len(names), names)
+    outs = api.run_many([spec] * len(names), names, gains="paper")
     ref = spec.scenario.reference
     last_step = max(c.start_s for c in getattr(ref, ("phi", "theta", "psi")[axis]))
     for name, out in zip(names, outs):
@@ -195,10 +195,10 @@ def _smc_yaw_band(spec) -> float:
     from quadrig_mj.sim.scenarios import controllers_model
 
     m = controllers_model(spec.scenario)
-    cfg = api.controller_config("sliding-mode", spec, gains="tuned")
+    cfg = api.controller_config("sliding-mode", spec, gains="paper")
     c = m.Jp / (2 * m.d * m.omega_hover)
     band = c * cfg["k_psi"] / (m.Iz * cfg["alpha_psi"])
-    assert 0.01 < band < 0.05  # 0.042 rad with today's tuned gains
+    assert 0.01 < band < 0.05  # 0.042 rad with the paper gains
     return band
 
 

@@ -1,4 +1,4 @@
-"""Each controller, with its tuned gains, regulates the rig inside the scenario's horizon.
+"""Each controller, with the ``paper`` gains, regulates the rig inside the scenario's horizon.
 
 Criterion of issue 3: every angle within 0.01 rad of zero at the end of the run (and from
 then on: the settling time, which uses the same band, lies inside the horizon), from the
@@ -14,7 +14,7 @@ from quadrig_controllers import NAMES
 
 from quadrig_mj import api
 from quadrig_mj.sim.metrics import SETTLE_TOL_RAD
-from quadrig_mj.studies.tuning import CORNERS, TUNED_PATH, read_tuned_raw
+from quadrig_mj.studies.tuning import CORNERS, PAPER_PATH, read_tuned_raw
 
 # CORNERS: the tilt-range corners at +/-0.6 rad (34 deg, inside the 40 deg stops) with yaw
 # errors of both signs, the states the tuner also requires regulation from; this test
@@ -24,7 +24,7 @@ from quadrig_mj.studies.tuning import CORNERS, TUNED_PATH, read_tuned_raw
 
 @pytest.fixture(scope="module")
 def seed_runs() -> dict[str, api.RunOutput]:
-    return dict(zip(NAMES, api.run_many(["nominal"] * len(NAMES), list(NAMES))))
+    return dict(zip(NAMES, api.run_many(["nominal"] * len(NAMES), list(NAMES), gains="paper")))
 
 
 @pytest.fixture(scope="module")
@@ -32,7 +32,7 @@ def corner_runs() -> dict[tuple, api.RunOutput]:
     """Every controller from every corner, all in one closed loop."""
     keys = [(name, x0) for name in NAMES for x0 in CORNERS]
     specs = [api.load_scenario("nominal", initial_angles_rad=x0) for _, x0 in keys]
-    return dict(zip(keys, api.run_many(specs, [name for name, _ in keys])))
+    return dict(zip(keys, api.run_many(specs, [name for name, _ in keys], gains="paper")))
 
 
 def _paper_controllers() -> set[str]:
@@ -46,10 +46,10 @@ def _paper_controllers() -> set[str]:
 @pytest.mark.parametrize("name", NAMES)
 def test_tuned_gains_exist_and_reproduce_their_itse(seed_runs: dict[str, api.RunOutput],
                                                     name: str) -> None:
-    entry = read_tuned_raw(TUNED_PATH).get(name)
+    entry = read_tuned_raw(PAPER_PATH).get(name)
     if entry is None and name not in _paper_controllers():
         pytest.skip(f"{name} is not in the seed's tables and runs on its defaults")
-    assert entry is not None, f"{TUNED_PATH} has no entry for {name}: run `quadrig tune {name}`"
+    assert entry is not None, f"{PAPER_PATH} has no entry for {name}: run `quadrig tune {name}`"
     assert entry["scenario"] == "nominal"
     # The file stores the ITSE that its exact parameter values reached on `nominal`; the
     # run is deterministic, so the same values reproduce it bit for bit.

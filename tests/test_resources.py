@@ -20,7 +20,7 @@ from quadrig_mj.plant.model import DEFAULT_MODEL, load_rig
 from quadrig_mj.recording.render import SCENE_PATH
 from quadrig_mj.report.reproduction import PAPER_REFERENCE, load_paper_reference
 from quadrig_mj.sim.scenarios import BUILTINS, SCENARIO_DIR, load_scenario
-from quadrig_mj.studies.tuning import TUNED_PATH
+from quadrig_mj.studies.tuning import GAIN_SETS, PAPER_PATH, gain_set_path
 
 from conftest import REPO
 
@@ -30,7 +30,7 @@ PKG = REPO / "quadrig_mj"
 @pytest.mark.parametrize("path, package, name", [
     (DEFAULT_MODEL, "quadrig_models", "rig.xml"),
     (SCENE_PATH, "quadrig_models", "scene.xml"),
-    (TUNED_PATH, "quadrig_controllers", "tuned.toml"),
+    *[(gain_set_path(n), "quadrig_controllers", f"gains/{n}.toml") for n in GAIN_SETS],
     (PAPER_REFERENCE, "quadrig_docs", "paper_reference.toml"),
 ])
 def test_each_file_is_the_package_resource(path: Path, package: str, name: str) -> None:
@@ -50,7 +50,7 @@ def test_the_resources_load_from_any_directory() -> None:
     assert not Path("models").exists()
     assert load_rig().model.nq > 0
     assert load_paper_reference()
-    assert tomllib.loads(TUNED_PATH.read_text())
+    assert tomllib.loads(PAPER_PATH.read_text())
 
 
 def test_pyproject_ships_every_resource_as_package_data() -> None:
@@ -64,7 +64,7 @@ def test_pyproject_ships_every_resource_as_package_data() -> None:
     data = cfg["package-data"]
     assert {"rig.xml", "scene.xml"} <= set(data["quadrig_models"])
     assert "*.toml" in data["quadrig_scenarios"]
-    assert "tuned.toml" in data["quadrig_controllers"]
+    assert "gains/*.toml" in data["quadrig_controllers"]
     assert "paper_reference.toml" in data["quadrig_docs"]
     # every subpackage of quadrig_mj is listed (else a wheel silently lacks it)
     subs = {"quadrig_mj." + p.parent.relative_to(PKG).as_posix().replace("/", ".")

@@ -268,24 +268,26 @@ def test_cli_sweep_writes_table_summary_and_plot(tmp_path, capsys):
 
     out = tmp_path / "mc"
     rc = main(["sweep", "--controllers", "lqr", "--n", "2", "--duration", "0.5", "--seed", "4",
-               "--workers", "1", "--out-dir", str(out), "--no-progress"])
+               "--workers", "1", "--out-dir", str(out), "--no-progress", "--gains", "paper"])
     assert rc == 0
-    text = capsys.readouterr().out
+    cap = capsys.readouterr()
+    text = cap.out
     assert "lqr" in text and "ITSE median" in text
+    assert "lqr: gains paper (controllers/gains/paper.toml)" in cap.err
     with (out / "runs.csv").open() as f:
         runs = list(csv.DictReader(f))
     with (out / "summary.csv").open() as f:
         summary = list(csv.DictReader(f))
     assert [r["job_id"] for r in runs] == ["0", "1"] and len(summary) == 1
     assert (out / "itse.png").read_bytes()[:4] == b"\x89PNG"
-    # Each row is the run `quadrig run` would make on that plant with the tuned gains.
+    # Each row is the run `quadrig run --gains paper` would make on that plant.
     spec = api.load_scenario("nominal", duration_s=0.5)
     for r in runs:
         pert = Perturbation(inertia=(float(r["k_Ix"]), float(r["k_Iy"]), float(r["k_Iz"])),
                             jp=float(r["k_Jp"]), b=float(r["k_b"]), d=float(r["k_d"]))
         one = dataclasses.replace(spec, scenario=dataclasses.replace(spec.scenario,
                                                                      perturbation=pert))
-        assert float(r["itse"]) == api.run(one, "lqr").metrics.itse
+        assert float(r["itse"]) == api.run(one, "lqr", gains="paper").metrics.itse
 
 
 @pytest.mark.parametrize("argv, message", [

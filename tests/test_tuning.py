@@ -10,8 +10,10 @@ import pytest
 
 from quadrig_mj import api
 from quadrig_mj.sim.metrics import Metrics
-from quadrig_mj.studies.tuning import (SearchSettings, objective, round_sig, tune, tuned_params,
-                               write_tuned)
+from quadrig_mj.studies.tuning import (DEFAULT_GAINS, GAINS, PAPER_PATH, SearchSettings,
+                                      TuneResult, gain_set, objective, read_gains,
+                                      read_tuned_raw, round_sig, tune, tuned_params,
+                                      write_tuned)
 
 # A cheap tuning problem: 1 s from a small tilt, few runs, one regulation check.
 SETTINGS = SearchSettings(grid_points=2, max_evaluations=14, min_step=0.25,
@@ -80,6 +82,19 @@ def test_tune_command_writes_and_then_checks(tmp_path: Path,
     assert main(args) == 0
     written = out.read_text()
     assert "[lqr.params]" in written and 'scenario = "short"' in written
+    # The file is a gains file: `quadrig run --gains FILE` uses exactly its parameters
+    # (shown in the JSON) and, on the tuning scenario, reaches exactly the stored ITSE
+    # (the run is deterministic and the file stores floats with repr).
+    import json
+
+    capsys.readouterr()
+    assert main(["run", "--controller", "lqr", "--scenario", str(sc), "--gains", str(out),
+                 "--json", "--no-record"]) == 0
+    obj = json.loads(capsys.readouterr().out)
+    entry = read_tuned_raw(out)["lqr"]
+    assert obj["params"] == entry["params"] and obj["itse"] == entry["itse"]
+    assert obj["gains"] == "file" and obj["gains_path"] == str(out.absolute())
+    assert obj["gains_used"] == f"file ({out.absolute()})"
     # Rerunning reproduces the entry exactly (--check exits 0 and leaves the file alone).
     assert main(args + ["--check"]) == 0
     assert "lqr: matches" in capsys.readouterr().out
@@ -92,11 +107,11 @@ def test_tune_command_writes_and_then_checks(tmp_path: Path,
 def test_tune_writes_into_the_current_directory_by_default(
         tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """Without --out, ``tune`` writes ./tuned.toml (conftest: cwd = tmp_path), never the
-    controllers' tuned.toml; a start_from entry missing there comes from the latter."""
+    shipped paper set; a start_from entry missing there comes from the latter."""
     from quadrig_mj.cli.main import main
-    from quadrig_mj.studies.tuning import TUNED_PATH
+    from quadrig_mj.studies.tuning import PAPER_PATH
 
-    before = TUNED_PATH.read_bytes()
+    before = PAPER_PATH.read_bytes()
     sc = tmp_path / "short.toml"
     sc.write_text("duration_s = 0.3\ncontrol_period_s = 0.001\n"
                   "[initial]\nangles_rad = [0.1, 0.1, 0.0]\n")
@@ -105,7 +120,50 @@ def test_tune_writes_into_the_current_directory_by_default(
     assert main(["tune", "gain-scheduled", *args]) == 0  # starts from the installed lqr
     assert "wrote tuned.toml" in capsys.readouterr().out
     assert "[gain-scheduled.params]" in (tmp_path / "tuned.toml").read_text()
-    assert TUNED_PATH.read_bytes() == before
-    # --check without --out compares with the gains in use (these differ: exit 1).
+    assert PAPER_PATH.read_bytes() == before
+    # --check without --out compares with the paper set (these differ: exit 1).
     assert main(["tune", "lqr", *args, "--check"]) == 1
-    assert f"DIFFERS FROM {TUNED_PATH}" in capsys.readouterr().out
+    assert f"DIFFERS FROM {PAPER_PATH}" in capsys.readouterr().out
+
+
+def test_gain_sets_by_name_and_their_files() -> None:
+    """The names resolve to the shipped files (robust the default, paper the seed's
+    objective); the file's params are what runs read; the CLI help names the same."""
+    from quadrig_mj.cli import gains as cli_gains
+
+    assert GAINS == ("paper", "robust", "defaults") and DEFAULT_GAINS == "robust"
+    assert cli_gains.DEFAULT == DEFAULT_GAINS
+    assert all(f"{g} = " in cli_gains.HELP for g in GAINS) and "FILE = " in cli_gains.HELP
+    assert gain_set().label == gain_set(None).label == "robust"
+    paper = gain_set("paper")
+    assert paper.path == PAPER_PATH and paper.entries == read_gains(PAPER_PATH)
+    assert paper.params("lqr") == read_tuned_raw(PAPER_PATH)["lqr"]["params"]
+    assert api.controller_config("lqr", gains="paper") == paper.params("lqr")
+    assert api.controller_config("lqr") == gain_set("robust").params("lqr")
+    assert gain_set("defaults").path is None and api.controller_config("lqr",
+                                                                       gains="defaults") == {}
+    # the paper set is the one the seed's objective gives: least ITSE on nominal
+    assert {e["scenario"] for e in read_tuned_raw(PAPER_PATH).values()} == {"nominal"}
+    for name, e in read_tuned_raw(gain_set("robust").path).items():
+        assert isinstance(e["params"], dict), name  # robust: filled by the robust tuner
+
+
+def test_gains_files_carry_metadata_that_readers_ignore_and_writers_keep(
+        tmp_path: Path) -> None:
+    """Readers take only [NAME.params]; rewriting a file (tune --out) keeps its header and
+    every key and subtable of the other controllers' entries, unknown metadata included."""
+    p = tmp_path / "robust.toml"
+    p.write_text("# my header\n# second line\n\n[sliding-mode]\nobjective = \"robust\"\n"
+                 "percentile = 90\n\n[sliding-mode.params]\nk_phi = 0.3\n\n"
+                 "[sliding-mode.validation]\nfailures = 0\nitse_p90 = 0.01\n")
+    assert read_gains(p) == {"sliding-mode": {"k_phi": 0.3}}
+    assert api.controller_config("sliding-mode", gains=p) == {"k_phi": 0.3}
+    before = read_tuned_raw(p)
+    r = TuneResult(controller="lqr", params={"q_angle": 123.5}, itse=0.25, evaluations=3,
+                   scenario="nominal", settings=SearchSettings(), stopped_by="budget")
+    write_tuned({"lqr": r}, p)
+    text = p.read_text()
+    assert text.startswith("# my header\n# second line\n\n[lqr]")
+    after = read_tuned_raw(p)
+    assert after["sliding-mode"] == before["sliding-mode"]
+    assert tuned_params("lqr", p) == {"q_angle": 123.5} and after["lqr"]["itse"] == 0.25

@@ -11,8 +11,10 @@ Without --scenario it writes the analogs of the seed's Tables 2.1 and 2.2 (markd
 and CSV, % differences against LQR, the paper's values in quoted columns -- empty for
 controllers the paper lacks -- rankings compared), of Figures 2.3 and 2.4 (PNG) and
 reproduction.md into ./compare/ (or --out-dir DIR; --docs: into the source checkout's
-docs/, which is how the committed docs are regenerated). Controllers use their tuned
-parameters (controllers/tuned.toml) where it has an entry, else their defaults.
+docs/, which is how the committed docs are regenerated). The report always uses the
+``paper`` gain set (controllers/gains/paper.toml, least ITSE on nominal as the seed tunes);
+with --scenario the controllers use --gains (default ``robust``). A controller the set has
+no entry for runs on its defaults, and the output says so.
 --controllers LIST picks the controllers (default: every registered one).
 """
 
@@ -46,8 +48,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--controllers", default="all", metavar="LIST",
                    help=f"comma-separated controllers ({controllers_help()}), or 'all' "
                    "(default: every registered one)")
-    p.add_argument("--gains", choices=("tuned", "defaults"), default="tuned",
-                   help="with --scenario: tuned parameters or the defaults")
+    from quadrig_mj.cli.gains import add_gains_argument
+    add_gains_argument(p, extra="with --scenario; the report of the seed's tables always "
+                       "uses paper")
     p.add_argument("--json", action="store_true",
                    help="with --scenario: print exactly one JSON object on stdout")
     from quadrig_mj.cli.recording import add_arguments
@@ -63,8 +66,9 @@ def run(args: argparse.Namespace) -> int:
             raise QuadrigError("compare: --out-dir and --docs write the paper's report; they "
                                "do not go with --scenario (recordings: --record-dir)")
         return run_scenarios(args, args.scenario, args.gains, args.json)
-    if args.json or args.gains != "tuned":
-        raise QuadrigError("compare: --json and --gains go with --scenario")
+    if args.json or args.gains not in (None, report.GAINS):
+        raise QuadrigError(f"compare: --json and --gains go with --scenario (the report of "
+                           f"the seed's tables uses the {report.GAINS} gains)")
 
     if args.docs:
         from quadrig_mj.resources import checkout_docs_dir
@@ -77,7 +81,7 @@ def run(args: argparse.Namespace) -> int:
     from quadrig_mj.cli.cmd_sweep import controller_list
 
     names = controller_list(args.controllers)
-    mapper, notes = recording_mapper(args)
+    mapper, notes = recording_mapper(args, report.GAINS)
     outputs = report.run_all(mapper, names)
     t_sim = time.perf_counter() - t0
     written = report.write_report(outputs, out_dir)
@@ -94,7 +98,7 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def run_scenarios(args: argparse.Namespace, names: list[str], gains: str,
+def run_scenarios(args: argparse.Namespace, names: list[str], gains: str | None,
                   as_json: bool) -> int:
     """All controllers on each scenario: status, ITSE, effort, recovered (one table each);
     every run recorded as the recording options ask (status included)."""
@@ -104,6 +108,7 @@ def run_scenarios(args: argparse.Namespace, names: list[str], gains: str,
     from quadrig_mj.sim.scenarios import FAULTS
 
     names_c = controller_list(args.controllers)
+    gset = api.gain_set(gains)  # a bad --gains fails before any run
     expanded = [n for name in names for n in (FAULTS if name == "faults" else (name,))]
     specs = [api.load_scenario(n) for n in expanded]  # every file checked before any run
     for spec in specs:
@@ -124,16 +129,16 @@ def run_scenarios(args: argparse.Namespace, names: list[str], gains: str,
             rr = RunRecording(args, spec.name, c, metrics_for(spec),
                               out=None if args.no_record else out_dir / f"{stem}.mcap",
                               video=None if video_dir is None else video_dir / f"{stem}.mp4",
-                              metadata={"gains": gains, "compare": stamp})
+                              metadata={**gset.metadata(c, spec), "compare": stamp})
             with rr:
-                o = api.run(spec, c, gains=gains, observers=rr.observers)
+                o = api.run(spec, c, gains=gset, observers=rr.observers)
             notes.extend(rr.finish())
             m, r = o.metrics, o.result
             rows[c] = {"status": r.status, "message": r.message, "itse": m.itse,
                        "effort": m.effort, "effort_about_hover": m.effort_about_hover,
                        "recovered": r.recovered if spec.scenario.faults else None,
                        "horizon_s": m.horizon_s, "saturated_share": m.saturated_share,
-                       "warnings": m.warnings}
+                       "warnings": m.warnings, "gains_used": o.gains_used}
         ref = rows.get("lqr", {}).get("effort", math.nan)
         for row in rows.values():
             row["effort_vs_lqr_pct"] = ((row["effort"] - ref) / ref * 100.0
@@ -142,16 +147,22 @@ def run_scenarios(args: argparse.Namespace, names: list[str], gains: str,
         clean = {s: {c: {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
                          for k, v in row.items()} for c, row in rows.items()}
                  for s, rows in out.items()}
-        print(json.dumps({"gains": gains, "scenarios": clean,
+        print(json.dumps({"gains": gset.label,
+                          "gains_path": None if gset.path is None else str(gset.path),
+                          "scenarios": clean,
                           "units": {"itse": "rad^2 s^2", "effort": "rad",
                                     "effort_about_hover": "rad", "horizon_s": "s",
                                     "effort_vs_lqr_pct": "%", "saturated_share": "1"}}, allow_nan=False))
         for note in notes:
             print(note, file=sys.stderr)
         return 0
+    print(f"gains {gset.label}" + (f" ({gset.where})" if gset.path else "") + ":")
+    first = out[specs[0].name]
+    for c, row in first.items():
+        print(f"  {c:<24} {row['gains_used']}")
     for spec in specs:
         rows = out[spec.name]
-        print(f"scenario {spec.name}: {spec.scenario.description or '-'} ({gains} gains)")
+        print(f"scenario {spec.name}: {spec.scenario.description or '-'} ({gset.label} gains)")
         print(f"  {'controller':<24} {'status':<10} {'ITSE [rad^2 s^2]':>17} "
               f"{'effort [rad]':>13} {'vs LQR':>8} {'about hover [rad]':>18} "
               f"{'horizon [s]':>11}" + ("  recovered" if spec.scenario.faults else ""))
@@ -164,6 +175,8 @@ def run_scenarios(args: argparse.Namespace, names: list[str], gains: str,
         for c, row in rows.items():
             if row["message"]:
                 print(f"  {c}: {row['message']}")
+            if row["gains_used"] != first[c]["gains_used"]:
+                print(f"  {c}: gains {row['gains_used']}")
             for w in row["warnings"]:
                 print(f"  {c}: warning: {w}")
     for note in notes:

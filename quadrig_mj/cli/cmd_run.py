@@ -1,7 +1,8 @@
 """``quadrig run``: one controller on one scenario, metrics printed (or as one JSON object).
 
-The controller uses its tuned parameters from ``controllers/tuned.toml`` when that file has
-an entry for it (else its defaults), then the scenario file's ``[controller.config]``.
+The controller uses the gain set of ``--gains`` (default ``robust``; ``paper``, ``defaults``
+or a gains file written by ``quadrig tune --out FILE``) when that set has an entry for it,
+else its defaults (and ``gains:`` says so), then the scenario file's ``[controller.config]``.
 Metrics and units: ``quadrig_mj.sim.metrics``; the attitude error is (phi, theta, psi) [rad]
 over the scenario's horizon. A run that ends ``ok`` but spent more than
 ``SATURATED_SHARE_WARN`` (0.2) of its control samples saturated gets a ``warning:`` line
@@ -32,8 +33,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    default=None, help="initial angles [rad] instead of the scenario's")
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="horizon [s] instead of the scenario's")
-    p.add_argument("--gains", choices=("tuned", "defaults"), default="tuned",
-                   help="tuned parameters (controllers/tuned.toml) or the defaults")
+    from quadrig_mj.cli.gains import add_gains_argument
+    add_gains_argument(p)
     p.add_argument("--json", action="store_true",
                    help="print exactly one JSON object on stdout")
     from quadrig_mj.cli.recording import add_arguments
@@ -63,17 +64,16 @@ def run(args: argparse.Namespace) -> int:
                            f"{spec.controller!r}, not --controller {name!r}")
     import quadrig_controllers
 
-    from quadrig_mj.studies.tuning import gains_source
-
     quadrig_controllers.resolve(name)  # an unknown name fails before the recording starts
-    config = api.controller_config(name, spec, gains=args.gains)
-    used = gains_source(name, spec, args.gains)
+    gains = api.gain_set(args.gains)  # and so does a bad --gains
+    config = api.controller_config(name, spec, gains=gains)
+    meta = gains.metadata(name, spec)
+    used = meta["gains_used"]
     from quadrig_mj.cli.live import live_observers
     from quadrig_mj.cli.recording import RunRecording, metrics_for
-    with RunRecording(args, spec.name, name, metrics_for(spec),
-                      metadata={"gains": args.gains, "gains_used": used}) as rr, \
+    with RunRecording(args, spec.name, name, metrics_for(spec), metadata=meta) as rr, \
             live_observers(args, metrics_for(spec)) as live:
-        out = api.run(spec, name, gains=args.gains, observers=rr.observers + live)
+        out = api.run(spec, name, gains=gains, observers=rr.observers + live)
     notes = rr.finish()
     m = out.metrics
     sc = spec.scenario
@@ -81,7 +81,7 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         obj = {"controller": name, "scenario": sc.name,
                "initial_angles_rad": list(sc.initial_angles_rad),
-               "gains": args.gains, "gains_used": used, "params": config, **m.json_dict(),
+               **meta, "params": config, **m.json_dict(),
                "message": out.result.message, "recovered": recovered,
                "warnings": m.warnings,
                "units": UNITS,

@@ -6,7 +6,8 @@ Each of N plants multiplies the scenario's plant by six independent log-normal f
 sigma (default 0.1: 95 % of the factors within [0.82, 1.22]). Draws that make a body's
 inertia unphysical are redrawn (see docs/performance.md). Plant i is drawn from child i of
 the ``--seed`` (numpy SeedSequence), and every controller sees the same N plants. The
-controllers keep the nominal model and their tuned gains.
+controllers keep the nominal model and the gains of ``--gains`` (default ``robust``; a
+controller the set has no entry for runs on its defaults, and the sweep says so).
 
 A run fails if it does not end with status ok or its final attitude error exceeds
 0.01 rad. Per controller the command prints the failures and the median and 95th
@@ -42,6 +43,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help=f"base scenario: {scenarios_help()} (default nominal)")
     p.add_argument("--duration", type=float, default=None,
                    help="run length [s] (default: the scenario's)")
+    from quadrig_mj.cli.gains import add_gains_argument
+    add_gains_argument(p)
     p.add_argument("--workers", type=int, default=None,
                    help="worker processes (default: all cores)")
     p.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
@@ -75,7 +78,7 @@ def controller_list(text: str, option: str = "--controllers") -> list[str]:
 def run(args: argparse.Namespace) -> int:
     from quadrig_mj.studies import sweep
     from quadrig_mj.studies.engine import SweepIncomplete
-    from quadrig_mj.api import controller_config, load_scenario
+    from quadrig_mj.api import controller_config, gain_set, load_scenario
 
     from quadrig_mj import limits
 
@@ -94,8 +97,9 @@ def run(args: argparse.Namespace) -> int:
         check_scheduler_address(args.scheduler)
         quiet_dask_logging()
     names = controller_list(args.controllers)
+    gains = gain_set(args.gains)
     spec = load_scenario(args.scenario, duration_s=args.duration)
-    configs = {n: controller_config(n, spec) for n in names}
+    configs = {n: controller_config(n, spec, gains=gains) for n in names}
     jobs = sweep.monte_carlo_jobs(names, args.n, args.seed, spec.scenario,
                                   sweep.PlantSpread.uniform(args.spread), configs)
     from quadrig_mj.cli.recording import check_writable_dir
@@ -106,6 +110,8 @@ def run(args: argparse.Namespace) -> int:
     print(f"sweep: {len(names)} controllers x {args.n} plants (sigma {args.spread:g}, seed "
           f"{args.seed}) on {spec.name}, {spec.scenario.duration_s:g} s each, {where}",
           file=sys.stderr)
+    for n in names:
+        print(f"  {n}: gains {gains.source(n, spec)}", file=sys.stderr)
     t0 = time.perf_counter()
     try:
         table = sweep.run_sweep(jobs, workers=args.workers, scheduler=args.scheduler,

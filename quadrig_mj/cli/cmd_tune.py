@@ -2,11 +2,12 @@
 
 Deterministic (grid, then compass search; ``quadrig_mj.studies.tuning``) on the ``nominal``
 scenario by default, under the rotor limits. Writes the result into ``./tuned.toml`` (or
-``--out FILE``; other controllers' entries already in that file are kept); with the default
-settings it reproduces the committed entry of ``controllers/tuned.toml`` exactly. The
-controllers read only ``controllers/tuned.toml``: to change their gains, pass that file
-(``--out controllers/tuned.toml`` in a checkout). ``--check`` compares with ``--out FILE``
-(default: the gains the controllers use) instead of writing and exits 1 on a difference.
+``--out FILE``; other controllers' entries already in that file are kept), a gains file
+that every command that runs a controller takes as ``--gains FILE``; with the default
+settings it reproduces the entry of the shipped ``paper`` set
+(``controllers/gains/paper.toml``) exactly (``--out controllers/gains/paper.toml`` in a
+checkout replaces it). ``--check`` compares with ``--out FILE`` (default: the ``paper``
+set) instead of writing and exits 1 on a difference.
 """
 
 from __future__ import annotations
@@ -37,7 +38,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="do not require regulation from the tilt-range corners (quick tries)")
     p.add_argument("--out", type=Path, default=None,
                    help="tuned-gains file to write (default ./tuned.toml); with --check, "
-                   "the file to compare with (default: the controllers' tuned.toml)")
+                   "the file to compare with (default: the paper set, "
+                   "controllers/gains/paper.toml); --gains FILE runs with it")
     p.add_argument("--check", action="store_true",
                    help="compare with the file instead of writing; exit 1 if it differs")
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
@@ -66,7 +68,7 @@ def run(args: argparse.Namespace) -> int:
     if args.out is not None:
         path = args.out
     else:  # --check: the gains in use; writing: never into the installed package
-        path = tuning.TUNED_PATH if args.check else DEFAULT_OUT
+        path = tuning.PAPER_PATH if args.check else DEFAULT_OUT
     names = quadrig_controllers.names() if args.controller == "all" else (args.controller,)
     for name in names:
         quadrig_controllers.resolve(name)  # one line naming the known ones if unknown
@@ -87,10 +89,10 @@ def run(args: argparse.Namespace) -> int:
         if args.no_regulation_checks:
             settings = dataclasses.replace(settings, regulation_checks=())
         # start_from: the other controller's entry in the output file (e.g. just tuned by
-        # `tune all`), else the gains the controllers use
+        # `tune all`), else the paper set's (tuned for the same objective)
         start = settings.start_from
         source = (path if start and path.exists() and start in tuning.read_tuned_raw(path)
-                  else tuning.TUNED_PATH)
+                  else tuning.PAPER_PATH)
         t0 = time.perf_counter()
         r = tuning.tune(name, spec, settings, progress=progress, tuned_path=source,
                         mapper=SweepMapper())

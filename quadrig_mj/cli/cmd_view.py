@@ -27,8 +27,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="controller (default: the one the scenario file names)")
     p.add_argument("--scenario", default="nominal",
                    help="built-in scenario name or a scenario .toml file (default nominal)")
-    p.add_argument("--gains", choices=("tuned", "defaults"), default="tuned",
-                   help="tuned parameters (controllers/tuned.toml) or the defaults")
+    from quadrig_mj.cli.gains import add_gains_argument
+    add_gains_argument(p)
     p.add_argument("--speed", type=float, default=1.0, metavar="X",
                    help="simulated seconds per wall-clock second (default 1)")
     p.set_defaults(func=run)
@@ -85,6 +85,8 @@ def run(args: argparse.Namespace) -> int:
     name = args.controller or spec.controller
     if name is None:
         raise QuadrigError(f"view: scenario {spec.name} names no controller: give --controller")
+    gains = api.gain_set(args.gains)  # a bad --gains fails before the window opens
+    print(f"gains: {gains.source(name, spec)}")
     import mujoco
     import mujoco.viewer
 
@@ -92,7 +94,7 @@ def run(args: argparse.Namespace) -> int:
     data = mujoco.MjData(rig.model)
     with mujoco.viewer.launch_passive(rig.model, data) as viewer:
         try:
-            out = api.run(spec, name, gains=args.gains,
+            out = api.run(spec, name, gains=gains,
                           observers=[ViewerObserver(viewer, data, args.speed)])
         except _Closed:
             print("viewer closed")

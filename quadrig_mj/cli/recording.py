@@ -159,8 +159,10 @@ class RunRecording:
         return notes
 
 
-def recording_mapper(args: argparse.Namespace) -> tuple[Callable[..., Any], list[str]]:
-    """A ``report.run_all`` mapper that records every job as ``compare``'s options ask.
+def recording_mapper(args: argparse.Namespace,
+                     gains: Any = None) -> tuple[Callable[..., Any], list[str]]:
+    """A ``report.run_all`` mapper that records every job as ``compare``'s options ask,
+    with the gain set ``gains`` (``api.gain_set``; the report passes ``paper``).
 
     Returns the mapper and the list it appends its notes to (one line per file).
     """
@@ -177,6 +179,7 @@ def recording_mapper(args: argparse.Namespace) -> tuple[Callable[..., Any], list
         from quadrig_mj import api
 
         jobs = list(jobs)
+        gset = api.gain_set(gains)
         stems = [f"{_slug(j.scenario)}_{_slug(j.controller)}" for j in jobs]
         for stem in stems:  # every output is checked before the first run starts
             if not args.no_record:
@@ -189,9 +192,9 @@ def recording_mapper(args: argparse.Namespace) -> tuple[Callable[..., Any], list
                 args, job.scenario, job.controller, metrics_for(spec),
                 out=None if args.no_record else out_dir / f"{stem}.mcap",
                 video=None if video_dir is None else video_dir / f"{stem}.mp4",
-                metadata={"gains": "tuned", "compare": stamp}))
+                metadata={**gset.metadata(job.controller, spec), "compare": stamp}))
                 for job, stem, spec in zip(jobs, stems, specs)]
-            outs = api.run_many(specs, [j.controller for j in jobs],
+            outs = api.run_many(specs, [j.controller for j in jobs], gains=gset,
                                 observers=[rr.observers for rr in rrs])
         for rr in rrs:
             notes.extend(rr.finish())

@@ -19,8 +19,8 @@ search from the best point: poll ``u +/- s`` along every axis, then (when two or
 improved) the point that takes every axis's improving step at once; move to the best of
 them if it improves, else halve ``s``; stop when ``s < min_step`` or the budget is spent.
 Parameter values are rounded to ``significant_digits`` before they are evaluated, so the
-values written to ``controllers/tuned.toml`` are exactly the ones that reached the ITSE
-stored next to them.
+values written to a gains file (``controllers/gains/paper.toml``) are exactly the ones
+that reached the ITSE stored next to them.
 
 Candidates are evaluated through ``mapper(evaluate, candidates)`` (default: the builtin
 ``map``); a parallel engine with the same signature can be plugged in, and since every
@@ -32,6 +32,7 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import math
+import os
 import tomllib
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
@@ -48,9 +49,6 @@ from quadrig_mj.sim.scenarios import ScenarioSpec, controllers_model, load_scena
 from quadrig_mj.studies.engine import run_sweep
 from quadrig_mj.studies.jobs import Job
 
-#: The versioned file of tuned gains (``controllers/tuned.toml``, package data): what the
-#: controllers read; ``quadrig tune`` writes to ``./tuned.toml`` unless told otherwise.
-TUNED_PATH = resource_path(CONTROLLERS, "tuned.toml")
 #: Scenario the controllers are tuned on.
 TUNING_SCENARIO = "nominal"
 
@@ -61,7 +59,7 @@ Mapper = Callable[[Callable[[Any], Any], Iterable[Any]], Iterable[Any]]
 class SearchSettings:
     """Budget and resolution of the search (see the module docstring).
 
-    ``start_from`` names another controller whose entry in the tuned-gains file is the
+    ``start_from`` names another controller whose entry in the gains file is the
     single starting point (instead of the grid and the defaults); ``initial_step`` is the
     first compass step in unit-cube coordinates (0: half the grid spacing, at most 0.25).
     ``regulation_checks``: initial attitudes (phi, theta, psi) [rad] from which a candidate
@@ -169,46 +167,129 @@ class TuneResult:
     history: tuple[Evaluation, ...] = field(default=(), repr=False, compare=False)
 
 
-#: Where a controller's parameters come from before ``config`` overrides them.
-GAINS = ("tuned", "defaults")
+# ------------------------------------------------------------------ the gain sets
+
+#: The gain sets shipped as package data, ``controllers/gains/NAME.toml``: ``paper``
+#: (minimum ITSE on ``nominal``, as the seed tunes; the reproduction of its tables) and
+#: ``robust`` (written by ``quadrig tune CONTROLLER --objective robust``).
+GAIN_SETS = ("paper", "robust")
+#: The names ``gains`` takes; any other value is the path of a gains file in the format
+#: ``quadrig tune --out FILE`` writes.
+GAINS = GAIN_SETS + ("defaults",)
+#: The gains of every run unless told otherwise.
+DEFAULT_GAINS = "robust"
+#: The gains of the reproduction of the seed's Tables 2.1-2.2 (``quadrig compare``).
+PAPER_GAINS = "paper"
+
+def gain_set_path(name: str) -> Path:
+    """The shipped file of the gain set ``name`` (one of :data:`GAIN_SETS`)."""
+    return resource_path(CONTROLLERS, f"gains/{name}.toml")
+
+
+#: The ``paper`` set's file: what ``quadrig tune`` reproduces with its default settings.
+PAPER_PATH = gain_set_path("paper")
+
+
+@dataclass(frozen=True)
+class GainSet:
+    """A resolved ``gains`` choice (:func:`gain_set`): its label (``paper``, ``robust``,
+    ``defaults`` or ``file``), its file (None for ``defaults``) and each controller's
+    ``params`` from that file (the file's other keys are metadata, not read)."""
+
+    label: str
+    path: Path | None
+    entries: Mapping[str, Mapping[str, Any]] = field(default_factory=dict, repr=False,
+                                                      compare=False)
+
+    @property
+    def where(self) -> str:
+        """The file as messages name it (a shipped set by its place in the source tree)."""
+        if self.path is None:
+            return ""
+        return (f"controllers/gains/{self.label}.toml" if self.label in GAIN_SETS
+                else str(self.path))
+
+    def params(self, controller: str) -> dict[str, Any]:
+        """``controller``'s parameters from the set ({} when it has no entry)."""
+        return dict(self.entries.get(controller, {}))
+
+    def source(self, controller: str, spec: ScenarioSpec | None = None) -> str:
+        """Which gains a run of ``controller`` actually uses, in words: ``paper
+        (controllers/gains/paper.toml)``, ``defaults: robust (controllers/gains/robust.toml)
+        has no entry for NAME``, ``defaults``, ``file (PATH)``; plus ``+ the scenario's
+        [controller.config]`` when the scenario file sets some."""
+        if self.path is None:
+            text = "defaults"
+        elif controller in self.entries:
+            text = f"{self.label} ({self.where})"
+        else:
+            text = f"defaults: {self.label} ({self.where}) has no entry for {controller}"
+        if spec is not None and spec.controller == controller and spec.controller_config:
+            text += " + the scenario's [controller.config]"
+        return text
+
+    def metadata(self, controller: str, spec: ScenarioSpec | None = None) -> dict[str, Any]:
+        """What runs record about their gains (JSON output, MCAP metadata): ``gains`` (the
+        label), ``gains_path`` (the file, or None) and ``gains_used`` (:meth:`source`)."""
+        return {"gains": self.label, "gains_path": None if self.path is None else str(self.path),
+                "gains_used": self.source(controller, spec)}
+
+
+#: What ``gains`` arguments take: a set's name, a file's path, a resolved set, or None
+#: (:data:`DEFAULT_GAINS`).
+Gains = str | os.PathLike[str] | GainSet | None
+
+
+def gain_set(gains: Gains = None) -> GainSet:
+    """The gain set ``gains`` names: ``"paper"``, ``"robust"``, ``"defaults"`` (None:
+    :data:`DEFAULT_GAINS`) or the path of a gains file (the format ``quadrig tune --out
+    FILE`` writes: a ``[NAME]`` table with a ``[NAME.params]`` subtable per controller;
+    :func:`read_gains`). The file is read and checked here, once; a bad name or a missing,
+    unreadable or malformed file is a one-line :class:`QuadrigError` naming it."""
+    if isinstance(gains, GainSet):
+        return gains
+    if gains is None:
+        gains = DEFAULT_GAINS
+    if gains == "defaults":
+        return GainSet("defaults", None)
+    if isinstance(gains, str) and gains in GAIN_SETS:
+        path = gain_set_path(gains)
+        return GainSet(gains, path, read_gains(path))
+    if not isinstance(gains, (str, os.PathLike)) or not os.fspath(gains):
+        raise QuadrigError(f"gains = {gains!r} must be one of {', '.join(GAINS)} or the path "
+                           "of a gains file (quadrig tune --out FILE)")
+    path = Path(gains)
+    if not path.is_file():
+        what = "is a directory" if path.is_dir() else "is no such file"
+        raise QuadrigError(f"gains {os.fspath(gains)!r} is none of {', '.join(GAINS)} and "
+                           f"{what} (a gains file is written by quadrig tune --out FILE)")
+    path = path.absolute()
+    return GainSet("file", path, read_gains(path))
 
 
 def controller_config(name: str, spec: ScenarioSpec | None = None,
                       config: Mapping[str, Any] | None = None,
-                      gains: str = "tuned") -> dict[str, Any]:
+                      gains: Gains = DEFAULT_GAINS) -> dict[str, Any]:
     """The parameters a run uses, later sources winning: the controller's defaults, the
-    tuned values (``gains="tuned"``, from ``controllers/tuned.toml`` when it has an entry),
-    the scenario file's ``[controller.config]`` (if the file names this controller), then
-    ``config``. Returns only the overrides of the defaults."""
-    if gains not in GAINS:
-        raise QuadrigError(f"gains = {gains!r} must be one of {', '.join(GAINS)}")
-    out: dict[str, Any] = tuned_params(name) if gains == "tuned" else {}
+    gain set's entry for it (:func:`gain_set`; none for ``"defaults"`` or when the set has
+    no entry), the scenario file's ``[controller.config]`` (if the file names this
+    controller), then ``config``. Returns only the overrides of the defaults."""
+    out = gain_set(gains).params(name)
     if spec is not None and spec.controller == name:
         out.update(spec.controller_config)
     out.update(config or {})
     return out
 
 
-def gains_source(name: str, spec: ScenarioSpec | None = None, gains: str = "tuned",
-                 path: Path | None = None) -> str:
-    """Which gain set a run of ``name`` actually uses, in words: ``tuned
-    (controllers/tuned.toml)``, ``defaults (no tuned entry for NAME)`` or ``defaults``,
-    plus ``+ the scenario's [controller.config]`` when the scenario file sets some."""
-    path = TUNED_PATH if path is None else path
-    if gains == "tuned" and tuned_params(name, path):
-        where = "controllers/tuned.toml" if path == TUNED_PATH else str(path)
-        text = f"tuned ({where})"
-    elif gains == "tuned":
-        text = f"defaults (no tuned entry for {name})"
-    else:
-        text = "defaults"
-    if spec is not None and spec.controller == name and spec.controller_config:
-        text += " + the scenario's [controller.config]"
-    return text
+def gains_source(name: str, spec: ScenarioSpec | None = None,
+                 gains: Gains = DEFAULT_GAINS) -> str:
+    """Which gains a run of ``name`` actually uses, in words (:meth:`GainSet.source`)."""
+    return gain_set(gains).source(name, spec)
 
 
 def make_controller(name: str, spec: ScenarioSpec | None = None,
-                    config: Mapping[str, Any] | None = None, gains: str = "tuned"):
+                    config: Mapping[str, Any] | None = None,
+                    gains: Gains = DEFAULT_GAINS):
     """A controller built on the controllers' (nominal) model of ``spec``'s rig."""
     qc.resolve(name)  # one line naming the known controllers if there is none
     spec = spec if spec is not None else load_scenario("nominal")
@@ -270,7 +351,7 @@ class _Space:
 def tune(controller: str, spec: ScenarioSpec | None = None,
          settings: SearchSettings = SearchSettings(), mapper: Mapper = map,
          progress: Callable[[str], None] | None = None,
-         tuned_path: Path = TUNED_PATH) -> TuneResult:
+         tuned_path: Path = PAPER_PATH) -> TuneResult:
     """Search ``controller``'s ``tunable`` parameters for minimum ITSE on ``spec``.
 
     Parameters
@@ -287,7 +368,7 @@ def tune(controller: str, spec: ScenarioSpec | None = None,
     progress:
         Called with a one-line message after each batch (e.g. print to stderr).
     tuned_path:
-        Tuned-gains file that ``settings.start_from`` is read from.
+        Gains file that ``settings.start_from`` is read from (default: the ``paper`` set).
     """
     cls = qc.resolve(controller)
     tunable = getattr(cls, "tunable", None)
@@ -408,16 +489,16 @@ def tune(controller: str, spec: ScenarioSpec | None = None,
                       history=tuple(cache[k] for k in order))
 
 
-# ------------------------------------------------------------------ the tuned-gains file
+# ------------------------------------------------------------------ gains files
 
 _HEADER = """\
-# Tuned controller parameters: minimum ITSE on the scenario named in each entry, under the
-# rotor limits. Generated by `quadrig tune CONTROLLER` (quadrig_mj/studies/tuning.py), which
-# reproduces every entry exactly; do not edit by hand. `params` overrides the controller's
-# defaults; `itse` [rad^2 s^2] is what those exact values reached (`start_itse`: the best
-# starting point's); `check_runs`: runs spent checking regulation from the
-# `search.regulation_checks` states; `stopped_by`: "step" (converged to min_step) or
-# "budget"; `search`: the settings.
+# Controller gains (quadrig --gains FILE): one [NAME] entry per controller, whose
+# [NAME.params] overrides that controller's defaults; every other key is metadata.
+# Generated by `quadrig tune CONTROLLER --out FILE` (quadrig_mj/studies/tuning.py), which
+# reproduces every entry exactly; do not edit by hand. `itse` [rad^2 s^2] is the least ITSE
+# on `scenario`, reached by exactly these values (`start_itse`: the best starting point's);
+# `check_runs`: runs spent checking regulation from the `search.regulation_checks` states;
+# `stopped_by`: "step" (converged to min_step) or "budget"; `search`: the settings.
 """
 
 
@@ -432,7 +513,7 @@ def _toml_value(v: Any) -> str:
         return "[" + ", ".join(_toml_value(x) for x in v) + "]"
     if isinstance(v, float):
         if not math.isfinite(v):
-            raise QuadrigError(f"cannot write non-finite value {v!r} to {TUNED_PATH.name}")
+            raise QuadrigError(f"cannot write non-finite value {v!r} to a gains file")
         return repr(v)
     raise TypeError(f"cannot write {v!r} as TOML")
 
@@ -449,59 +530,84 @@ def entry(r: TuneResult) -> dict[str, Any]:
     return e
 
 
-def write_tuned(results: Mapping[str, TuneResult], path: Path = TUNED_PATH) -> None:
-    """Write (or update) the tuned-gains file; other controllers' entries are kept."""
+def write_tuned(results: Mapping[str, TuneResult], path: Path) -> None:
+    """Write (or update) the gains file ``path``: other controllers' entries are kept
+    whole (every key and subtable, metadata the writer does not know included), and so is
+    the comment block the file starts with (a shipped set's header says what the set is);
+    a new file gets :data:`_HEADER`."""
     entries = read_tuned_raw(path) if path.exists() else {}
     for name, r in results.items():
         entries[name] = entry(r)
-    lines = [_HEADER]
+    lines = [_header(path)]
     order = [n for n in qc.NAMES if n in entries] + sorted(set(entries) - set(qc.NAMES))
     for name in order:
-        e = entries[name]
-        lines.append(f"[{_toml_key(name)}]")
-        for k in ("scenario", "itse", "evaluations", "check_runs", "stopped_by", "start_itse"):
-            if k in e:
-                lines.append(f"{k} = {_toml_value(e[k])}")
-        for sub in ("params", "search"):
-            lines.append(f"\n[{_toml_key(name)}.{sub}]")
-            for k, v in e[sub].items():
-                lines.append(f"{k} = {_toml_value(v)}")
-        lines.append("")
+        lines += _table_lines((name,), entries[name]) + [""]
     # A fresh temporary file renamed over the old one: a killed run never leaves a
     # half-written file, and a symlink planted anywhere is never followed.
     try:
         with AtomicOutput(path, force=True) as out:
             out.file.write("\n".join(lines).encode())
     except OSError as e:
-        raise QuadrigError(f"cannot write tuned gains {path}: {e.strerror or e}") from None
+        raise QuadrigError(f"cannot write gains file {path}: {e.strerror or e}") from None
 
+
+def _header(path: Path) -> str:
+    """The comment lines ``path`` starts with (plus a blank line), else :data:`_HEADER`."""
+    try:
+        text = path.read_text() if path.exists() else ""
+    except (OSError, UnicodeDecodeError):
+        text = ""
+    head = list(itertools.takewhile(lambda line: line.startswith("#"), text.splitlines()))
+    return "\n".join(head) + "\n" if head else _HEADER
+
+
+def _table_lines(keys: tuple[str, ...], table: Mapping[str, Any]) -> list[str]:
+    """``[a.b]`` and its values, then its subtables (blank line before each)."""
+    lines = [f"[{'.'.join(_toml_key(k) for k in keys)}]"]
+    subs = [(k, v) for k, v in table.items() if isinstance(v, Mapping)]
+    lines += [f"{_toml_key(k)} = {_toml_value(v)}" for k, v in table.items()
+              if not isinstance(v, Mapping)]
+    for k, v in subs:
+        lines += [""] + _table_lines(keys + (k,), v)
+    return lines
 
 
 def _toml_key(k: str) -> str:
-    return k if all(c.isalnum() or c in "-_" for c in k) else _toml_value(k)
+    return k if k and all(c.isalnum() or c in "-_" for c in k) else _toml_value(k)
 
 
-def read_tuned_raw(path: Path = TUNED_PATH) -> dict[str, dict[str, Any]]:
+def read_tuned_raw(path: Path) -> dict[str, dict[str, Any]]:
+    """Every entry of a gains file as TOML gives it (metadata included)."""
     try:
         return tomllib.loads(path.read_text())
     except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as e:
-        raise QuadrigError(f"cannot read tuned gains {path}: {e}") from None
+        msg = e.strerror if isinstance(e, OSError) and e.strerror else e
+        raise QuadrigError(f"cannot read gains file {path}: {msg}") from None
 
 
-def tuned_params(controller: str, path: Path = TUNED_PATH) -> dict[str, float]:
-    """The tuned parameters of ``controller``, or {} when the file has none for it."""
-    if not path.exists():
-        return {}
-    entry = read_tuned_raw(path).get(controller)
-    if entry is None:
-        return {}
-    params = entry.get("params")
-    if not isinstance(params, dict):
-        raise QuadrigError(f"tuned gains {path}: [{controller}] lacks a [params] table")
-    return dict(params)
+def read_gains(path: Path) -> dict[str, dict[str, Any]]:
+    """``{controller: params}`` of a gains file: each top-level ``[NAME]`` table must hold a
+    ``[NAME.params]`` table (the controller's overrides of its defaults); its other keys
+    are metadata and are not read."""
+    out = {}
+    for name, e in read_tuned_raw(path).items():
+        if not isinstance(e, dict):
+            raise QuadrigError(f"gains file {path}: {name} = {e!r} is not a [{name}] table of "
+                               "a controller")
+        params = e.get("params")
+        if not isinstance(params, dict):
+            raise QuadrigError(f"gains file {path}: [{name}] lacks a [{name}.params] table")
+        out[name] = dict(params)
+    return out
 
 
-def settings_from_file(controller: str, path: Path = TUNED_PATH) -> SearchSettings | None:
+def tuned_params(controller: str, path: Path) -> dict[str, float]:
+    """The parameters of ``controller`` in the gains file ``path``, or {} when the file
+    does not exist or has no entry for it."""
+    return read_gains(path).get(controller, {}) if path.exists() else {}
+
+
+def settings_from_file(controller: str, path: Path = PAPER_PATH) -> SearchSettings | None:
     """The search settings recorded for ``controller`` (None if it has no entry)."""
     if not path.exists():
         return None
@@ -511,7 +617,7 @@ def settings_from_file(controller: str, path: Path = TUNED_PATH) -> SearchSettin
     try:
         return SearchSettings(**entry["search"])
     except (KeyError, TypeError) as e:
-        raise QuadrigError(f"tuned gains {path}: [{controller}.search] is malformed: {e}") from None
+        raise QuadrigError(f"gains file {path}: [{controller}.search] is malformed: {e}") from None
 
 
 class SweepMapper:
