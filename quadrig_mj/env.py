@@ -11,6 +11,9 @@ task's (:mod:`quadrig_mj.rl`, shared with the gymnasium environment
   each a ``BoundedArray`` with the task's bounds.
 * Default scenario ``nominal`` (ideal sensors and board); ``realistic`` gives the
   HEDS-5700/DS1104 models with the agent step as the sampling period.
+* ``baseline="lqr"`` (any controller name) with ``gains=`` (``"robust"`` by default,
+  ``"paper"``, ``"defaults"`` or a gains file): ``env.task.baseline_action`` is that
+  controller's action at the last observation (:mod:`quadrig_mj.rl`).
 * ``reset(seed=None)``: a new episode; with ``seed`` the environment's generator is
   reseeded first (no new environment needed). A step after the last one starts a new
   episode (dm_env's protocol); the last step has discount 0 when the run ended before the
@@ -29,6 +32,7 @@ from dm_env import specs
 
 from quadrig_mj.rl import OBS_PARTS, RigTask, make_task
 from quadrig_mj.sim.hardware import HardwareConfig
+from quadrig_mj.studies.tuning import Gains
 
 
 class RigEnv(dm_env.Environment):
@@ -92,7 +96,8 @@ def _split(obs: np.ndarray) -> OrderedDict:
 
 def make_env(scenario: str | os.PathLike[str] = "nominal", *, seed: int | None = 0,
              hardware: HardwareConfig | None = None, control_timestep_s: float = 0.01,
-             time_limit_s: float = 5.0, max_initial_angle_rad: float = 0.5) -> RigEnv:
+             time_limit_s: float = 5.0, max_initial_angle_rad: float = 0.5,
+             baseline: str | None = None, gains: Gains = None) -> RigEnv:
     """The rig as a dm_env environment (see the module docstring).
 
     Parameters
@@ -113,7 +118,14 @@ def make_env(scenario: str | os.PathLike[str] = "nominal", *, seed: int | None =
         Episode length [s]; a whole multiple of the agent step.
     max_initial_angle_rad:
         Initial angles are uniform in +/- this [rad].
+    baseline:
+        A controller name whose action at every observation is ``env.task.baseline_action``
+        (None: no baseline).
+    gains:
+        The baseline's gain set: None (``robust``), ``"paper"``, ``"defaults"`` or a gains
+        file's path (``env.task.baseline_gains`` says which gains it got).
     """
     task = make_task(scenario, hardware=hardware, control_timestep_s=control_timestep_s,
-                     time_limit_s=time_limit_s, max_initial_angle_rad=max_initial_angle_rad)
+                     time_limit_s=time_limit_s, max_initial_angle_rad=max_initial_angle_rad,
+                     baseline=baseline, gains=gains)
     return RigEnv(task, seed)

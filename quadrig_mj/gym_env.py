@@ -14,7 +14,8 @@ environment (:mod:`quadrig_mj.env`); units, bounds, reward and episode rules are
 * Keywords of ``gymnasium.make`` (those of :func:`quadrig_mj.rl.make_task`):
   ``scenario`` (``"nominal"``, default; ``"realistic"``; any scenario name or TOML file),
   ``control_timestep_s`` (0.01), ``time_limit_s`` (5.0), ``max_initial_angle_rad`` (0.5),
-  ``hardware``.
+  ``hardware``, ``baseline`` (a controller name, None by default) and ``gains`` (its gain
+  set: ``"robust"`` by default, ``"paper"``, ``"defaults"`` or a gains file).
 
 Use::
 
@@ -26,7 +27,9 @@ or, without the import, ``gymnasium.make("quadrig_mj.gym_env:quadrig/Rig-v0")`` 
 imports the module named before the colon). No ``gymnasium.envs`` entry point: gymnasium
 1.x no longer loads plugins from it.
 
-``info`` of the last step holds ``status`` and ``message`` (why the run ended).
+``info`` of the last step holds ``status`` and ``message`` (why the run ended); with a
+baseline, ``info["baseline_action"]`` of ``reset`` and of every other step is the
+baseline controller's action at the returned observation.
 """
 
 from __future__ import annotations
@@ -60,14 +63,18 @@ class RigGymEnv(gymnasium.Env):
               options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
         super().reset(seed=seed)
         obs = self.task.reset(self.np_random)
-        return obs, {}
+        return obs, self._baseline_info()
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         obs, reward, terminated, truncated = self.task.step(action)
-        info: dict[str, Any] = {}
+        info = self._baseline_info()
         if terminated or truncated:
             info = {"status": self.task.status, "message": self.task.message}
         return obs, reward, terminated, truncated, info
+
+    def _baseline_info(self) -> dict[str, Any]:
+        a = self.task.baseline_action
+        return {} if a is None else {"baseline_action": a.copy()}
 
 
 if ENV_ID not in gymnasium.registry:

@@ -48,6 +48,14 @@ the input checks. The wrappers only translate to their libraries' types.
   both from the generator the wrapper passes to :meth:`RigTask.reset`; it is *truncated*
   at the time limit and *terminated* when the run ends otherwise (an angle at its joint
   stop, a diverged simulation).
+* **Baseline** (optional, ``baseline="lqr"`` or any controller name, with ``gains=``:
+  ``"robust"`` by default, ``"paper"``, ``"defaults"`` or a gains file): a controller
+  built as ``quadrig run`` builds it (the scenario's nominal model, the gain set's entry,
+  else its defaults: :attr:`RigTask.baseline_gains` says which) that sees every sample the
+  loop's sensed state exactly as it would in ``quadrig run``; :attr:`RigTask.baseline_action`
+  is the normalized action it commands at the current observation (for imitation,
+  residual policies or a reference return). Stepping with it reproduces that controller's
+  run on the same plant and start.
 """
 
 from __future__ import annotations
@@ -59,12 +67,14 @@ from typing import Any
 
 import numpy as np
 
+from quadrig_controllers.base import accepts_ref, as_batch
 from quadrig_mj.errors import QuadrigError
 from quadrig_mj.plant.model import ANGLE_JOINTS, Rig
 from quadrig_mj.sim.hardware import HardwareConfig
 from quadrig_mj.sim.loop import Loop
 from quadrig_mj.sim.scenario import OK, Scenario
 from quadrig_mj.sim.scenarios import load_scenario
+from quadrig_mj.studies.tuning import Gains, gain_set, make_controller
 
 #: Bound of the observed angular rates [rad/s] (see the module docstring for why).
 RATE_BOUND_RAD_S = 50.0
@@ -88,10 +98,16 @@ class RigTask:
         Episode length [s].
     max_initial_angle_rad:
         Initial angles are uniform in +/- this [rad] (inside the joint ranges).
+    baseline:
+        A batch controller (:class:`quadrig_controllers.base.Controller`) stepped on the
+        sensed state every sample (:attr:`baseline_action`), or None.
+    baseline_gains:
+        Which gains ``baseline`` was built with, in words (recorded as given).
     """
 
     def __init__(self, scenario: Scenario, rig: Rig, control_timestep_s: float,
-                 time_limit_s: float, max_initial_angle_rad: float = 0.5) -> None:
+                 time_limit_s: float, max_initial_angle_rad: float = 0.5,
+                 baseline: Any = None, baseline_gains: str = "") -> None:
         lims = np.array([rig.joint_range(n) for n in ANGLE_JOINTS])
         if not (isinstance(max_initial_angle_rad, (int, float))
                 and not isinstance(max_initial_angle_rad, bool)
@@ -120,6 +136,10 @@ class RigTask:
         self.loop: Loop | None = None
         self.status: str | None = None
         self.message = ""
+        self.baseline, self.baseline_gains = baseline, baseline_gains
+        #: The baseline's normalized action at the current observation (None without one).
+        self.baseline_action: np.ndarray | None = None
+        self._baseline_k = -1  # the sample the baseline last saw (one update per sample)
 
     @property
     def control_timestep_s(self) -> float:
@@ -159,6 +179,9 @@ class RigTask:
                                  seed=int(rng.integers(2**63)))
         self.loop = Loop([sc], [self.rig], keep="metrics")
         self.status, self.message = None, ""
+        if self.baseline is not None:
+            self.baseline.reset(1)
+            self._baseline_k = -1
         return self.observe()
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool]:
@@ -182,9 +205,23 @@ class RigTask:
     def observe(self) -> np.ndarray:
         """What the sensors give now, clipped into :attr:`obs_low`, :attr:`obs_high`."""
         assert self.loop is not None
-        _, xs, om = self.loop.observe(fresh=True)
+        t, xs, om = self.loop.observe(fresh=True)
+        if self.baseline is not None and self._baseline_k != self.loop.k:
+            self._baseline_k = self.loop.k
+            self.baseline_action = (None if self.loop.done
+                                    else self.action(self._baseline_omega(t, xs, om)))
         obs = np.concatenate([xs[0] - self._ref_now(), om[0]]).astype(float)
         return np.clip(obs, self.obs_low, self.obs_high)
+
+    def _baseline_omega(self, t: float, xs: np.ndarray, om: np.ndarray) -> np.ndarray:
+        """The baseline's rotor-speed command [rad/s] at sample ``t``, called as the loop
+        calls a controller (with the reference only when there is one and it takes it)."""
+        ref = self.loop.ref if self.loop is not None else None
+        if ref is None or not accepts_ref(self.baseline.update):
+            cmd = self.baseline.update(t, xs, om)
+        else:
+            cmd = self.baseline.update(t, xs, om, ref[min(self.loop.k, len(ref) - 1)])
+        return np.asarray(cmd.omega, dtype=float)[0]
 
     def _ref_now(self) -> np.ndarray:
         """The scenario's reference at the loop's current sample (angles, rates): zeros
@@ -195,17 +232,23 @@ class RigTask:
 
 def make_task(scenario: str | os.PathLike[str] = "nominal", *,
               hardware: HardwareConfig | None = None, control_timestep_s: float = 0.01,
-              time_limit_s: float = 5.0, max_initial_angle_rad: float = 0.5) -> RigTask:
+              time_limit_s: float = 5.0, max_initial_angle_rad: float = 0.5,
+              baseline: str | None = None, gains: Gains = None) -> RigTask:
     """The task on a scenario (built-in name such as ``nominal`` or ``realistic``, or a
     TOML path) whose plant (model, perturbation, motor lag, physics step), ``[hardware]``
     and faults it uses (its initial state and duration are not). ``hardware`` overrides
     the scenario's sensors and board. ``control_timestep_s``: agent step [s], a whole
-    multiple of the physics step; ``time_limit_s``: episode length [s]."""
+    multiple of the physics step; ``time_limit_s``: episode length [s]. ``baseline``: a
+    controller name whose action the task computes every step (module docstring), built
+    with the gain set ``gains`` (None: ``robust``; ``paper``, ``defaults`` or a gains
+    file's path), which is checked even without a baseline."""
     for name, v in (("control_timestep_s", control_timestep_s), ("time_limit_s", time_limit_s)):
         if isinstance(v, bool) or not (isinstance(v, (int, float)) and math.isfinite(v)
                                        and v > 0):
             raise QuadrigError(f"{name} = {v!r} must be a finite number > 0")
-    sc = load_scenario(scenario).scenario
+    gset = gain_set(gains)  # a bad name or file: one line, baseline or not
+    spec = load_scenario(scenario)
+    sc = spec.scenario
     if hardware is not None:
         sc = dataclasses.replace(sc, hardware=hardware)
     rig = sc.build_rig()
@@ -214,4 +257,7 @@ def make_task(scenario: str | os.PathLike[str] = "nominal", *,
     if round(n) < 1 or abs(n - round(n)) > 1e-9 * max(1.0, n):
         raise QuadrigError(f"control_timestep_s = {control_timestep_s} is not a whole multiple "
                            f"of the physics timestep {dt}")
-    return RigTask(sc, rig, control_timestep_s, time_limit_s, max_initial_angle_rad)
+    ctl = None if baseline is None else as_batch(make_controller(baseline, spec, gains=gset))
+    return RigTask(sc, rig, control_timestep_s, time_limit_s, max_initial_angle_rad,
+                   baseline=ctl,
+                   baseline_gains="" if baseline is None else gset.source(baseline, spec))

@@ -132,3 +132,47 @@ def test_bad_env_options():
                 None):
         with pytest.raises(QuadrigError, match="must be 4 finite numbers in"):
             env.step(bad)
+
+
+def test_baseline_controller_reproduces_its_run():
+    """With baseline="lqr", gains="paper": stepping the environment with the baseline's
+    action is `quadrig run --gains paper` from the same start (ideal sensors: the
+    observations are the true angles). The only difference is the action mapping's round
+    trip (Omega -> a -> Omega), a few ulp of 400 rad/s, so 1e-9 rad is a wide bound."""
+    from quadrig_mj import api
+    from quadrig_mj.studies.tuning import gain_set
+
+    env = make_env("nominal", baseline="lqr", gains="paper", control_timestep_s=0.001,
+                   time_limit_s=0.3, max_initial_angle_rad=0.3)
+    assert env.task.baseline.config == {**env.task.baseline.config,
+                                        **gain_set("paper").params("lqr")}
+    assert env.task.baseline_gains == "paper (controllers/gains/paper.toml)"
+    ts = env.reset(seed=1)
+    x0 = env.task.loop.scenarios[0].initial_angles_rad
+    angles = []
+    while not ts.last():
+        ts = env.step(env.task.baseline_action)
+        angles.append(ts.observation["angles"])
+    out = api.run(api.load_scenario("nominal", initial_angles_rad=x0, duration_s=0.3), "lqr",
+                  gains="paper")
+    assert np.abs(np.array(angles) - out.angles[1:]).max() < 1e-9
+    assert np.abs(out.angles[-1] - out.angles[0]).max() > 0.1  # it did move
+    assert env.task.baseline_action is None  # the episode has ended
+    # the same episode again: the baseline is reset with the episode
+    env.reset(seed=1)
+    first = env.task.baseline_action.copy()
+    env.step(first)
+    env.reset(seed=1)
+    assert np.array_equal(env.task.baseline_action, first)
+
+
+def test_gains_default_robust_and_bad_gains():
+    from quadrig_mj.studies.tuning import gain_set
+
+    env = make_env(baseline="lqr")
+    assert env.task.baseline_gains == gain_set("robust").source("lqr")
+    assert make_env().task.baseline is None and make_env().task.baseline_action is None
+    with pytest.raises(QuadrigError, match="gains 'best' is none of"):
+        make_env(gains="best")
+    with pytest.raises(QuadrigError, match="controller name|unknown|known"):
+        make_env(baseline="nope")

@@ -108,3 +108,21 @@ def test_reference_scenario_rewards_tracking():
     obs, reward, *_ = env.step(np.zeros(4))
     assert reward == pytest.approx(-math.radians(30.0), abs=1e-3)
     env.close()
+
+
+def test_baseline_action_in_info_and_gains_keyword():
+    """gymnasium.make passes baseline= and gains= to the task; info carries the baseline's
+    action (in the action space) at every observation but the last."""
+    env = gymnasium.make(ENV_ID, baseline="lqr", gains="defaults", time_limit_s=0.05)
+    u = env.unwrapped
+    assert u.task.baseline_gains == "defaults" and u.task.baseline.config == \
+        make_env(baseline="lqr", gains="defaults").task.baseline.config
+    obs, info = env.reset(seed=0)
+    done = False
+    while not done:
+        assert env.action_space.contains(info["baseline_action"])
+        obs, r, term, trunc, info = env.step(info["baseline_action"])
+        done = term or trunc
+    assert trunc and info["status"] == "ok" and "baseline_action" not in info
+    with pytest.raises(QuadrigError, match="gains file"):
+        gymnasium.make(ENV_ID, gains=__file__)  # a Python file is not a gains file
