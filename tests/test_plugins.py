@@ -69,13 +69,15 @@ def test_outside_controller_runs_through_every_command(site: Path, tmp_path: Pat
     assert r.returncode == 0, r.stderr
     obj = json.loads(r.stdout)
     assert obj["controller"] == name and obj["status"] == "ok"
-    assert obj["gains_used"] == f"defaults (no tuned entry for {name})"
+    assert obj["gains_used"] == ("defaults: robust (controllers/gains/robust.toml) has no "
+                                 f"entry for {name}")
 
     r = quadrig(site, tmp_path, "compare", "--scenario", sc, "--controllers", f"lqr,{name}",
                 "--no-record", "--json")
     assert r.returncode == 0, r.stderr
     rows = json.loads(r.stdout)["scenarios"]["short"]
     assert list(rows) == ["lqr", name] and rows[name]["status"] == "ok"
+    assert rows[name]["gains_used"] == obj["gains_used"]
 
     r = quadrig(site, tmp_path, "sweep", "--controllers", name, "--n", "2", "--workers", "1",
                 "--scenario", sc, "--out-dir", "sw", "--no-progress")

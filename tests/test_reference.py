@@ -252,7 +252,7 @@ def test_cli_runs_the_yaw_step_and_lists_the_reference_scenarios(capsys) -> None
 
     assert {"yaw_step", "pitch_step", "roll_step", "yaw_sweep"} <= set(scenario_names())
     assert main(["run", "--scenario", "yaw_step", "--controller", "lqr", "--duration", "3",
-                 "--json"]) == 0
+                 "--gains", "paper", "--json"]) == 0
     import json
     obj = json.loads(capsys.readouterr().out)
     assert obj["scenario"] == "yaw_step" and obj["max_final_error_rad"] < 0.01

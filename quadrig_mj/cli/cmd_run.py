@@ -54,6 +54,7 @@ def run(args: argparse.Namespace) -> int:
         check_duration("--duration", args.duration)
     if args.initial is not None and not all(math.isfinite(a) for a in args.initial):
         raise QuadrigError(f"--initial {list(args.initial)!r} needs three finite angles")
+    gains = api.gain_set(args.gains)  # a bad --gains fails before anything else is read
     spec = api.load_scenario(args.scenario, initial_angles_rad=args.initial,
                              duration_s=args.duration)
     name = args.controller or spec.controller
@@ -65,7 +66,6 @@ def run(args: argparse.Namespace) -> int:
     import quadrig_controllers
 
     quadrig_controllers.resolve(name)  # an unknown name fails before the recording starts
-    gains = api.gain_set(args.gains)  # and so does a bad --gains
     config = api.controller_config(name, spec, gains=gains)
     meta = gains.metadata(name, spec)
     used = meta["gains_used"]
