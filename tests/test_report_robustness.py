@@ -45,12 +45,11 @@ def test_table_runs_are_the_runs_of_the_api(tiny):
     # (quadrig_mj.api.run): the same numbers, to the CSV's 5 significant digits
     from quadrig_mj import api
     from quadrig_mj.report.reproduction import _fmt
-    from quadrig_mj.studies.robustness import gain_set
 
     out, _ = tiny
     with open(out / rob.CSV_FILE) as f:
         row = next(r for r in csv.DictReader(f) if r["gains"] == "robust")
-    m = api.run("realistic", "lqr", gains=gain_set("robust")).metrics
+    m = api.run("realistic", "lqr", gains="robust").metrics
     assert row["realistic_status"] == m.status
     assert row["realistic_final_error_rad"] == _fmt(m.max_final_error_rad)
     assert row["realistic_itse_rad2_s2"] == _fmt(m.itse)

@@ -122,7 +122,7 @@ def figure_runs(names: Sequence[str]) -> dict[str, Any]:
     from quadrig_mj.api import run_many
 
     outs = run_many([FIGURE_SCENARIO] * len(names), list(names),
-                    gains=rb.gain_set(FIGURE_GAINS))
+                    gains=FIGURE_GAINS)
     return dict(zip(names, outs))
 
 

@@ -72,19 +72,20 @@ from quadrig_mj.sim.scenario import Scenario
 from quadrig_mj.sim.scenarios import load_scenario
 from quadrig_mj.studies.engine import run_sweep
 from quadrig_mj.studies.jobs import Job, PlantSpread, _seed_int, job_seeds
-from quadrig_mj.studies.robustness import SetSummary, percentile, summarize
+from quadrig_mj.studies.robustness import (TILT_BOUND_RAD, YAW_BOUND_RAD, SetSummary,
+                                           summarize)
 
 #: The percentile of the ITSE over the case set that the robust tuner minimizes.
 ROBUST_PERCENTILE = 90.0
 #: Bounds of the starts at rest [rad]: |phi|, |theta| <= 0.68, |psi| <= 3.0.
-START_BOUNDS = (0.68, 0.68, 3.0)
+START_BOUNDS = (TILT_BOUND_RAD, TILT_BOUND_RAD, YAW_BOUND_RAD)
 #: Score of each failed run: more than any ITSE percentile a candidate can reach.
 FAILURE_PENALTY = 1.0e6
 #: Seeds of the shipped design and validation sets (the Monte-Carlo goal uses neither).
 DESIGN_SEED = 1
 VALIDATION_SEED = 2
 #: The shipped robust gain set (package data), written by ``quadrig tune --objective robust``.
-ROBUST_PATH = resource_path(CONTROLLERS, "gains/robust.toml")
+ROBUST_PATH = resource_path(CONTROLLERS, "gains/robust.toml")  # = gain_set_path("robust")
 #: Fault scenarios in every case set.
 FAULT_CASES = ("torque_step", "rotor_loss", "stops")
 
@@ -281,7 +282,7 @@ def start_params(controller: str, settings: RobustSettings, robust_path=None) ->
     from quadrig_mj.studies import tuning
 
     if not settings.start_from:
-        return tuning.tuned_params(controller)
+        return tuning.tuned_params(controller, tuning.PAPER_PATH)
     path = ROBUST_PATH if robust_path is None else robust_path
     base = tuning.tuned_params(settings.start_from, path)
     if not base:

@@ -134,17 +134,6 @@ MC_GROUP = "mc"
 TILT_BOUND_RAD = 0.68
 YAW_BOUND_RAD = 3.0
 
-# MERGE (issue 10, named gain sets): until tuning.controller_config takes gains="paper"
-# and gains="robust", both mean today's tuned gains. Make this {} when that lands.
-_GAINS_TODAY = {"paper": "tuned", "robust": "tuned"}
-
-
-def gain_set(gains: str) -> str:
-    """The ``gains`` argument of :func:`quadrig_mj.studies.tuning.controller_config` for a
-    named gain set (``paper``, ``robust``, ...)."""
-    return _GAINS_TODAY.get(gains, gains)
-
-
 def start_grid(tilt_rad: float = TILT_BOUND_RAD,
                yaw_rad: float = YAW_BOUND_RAD) -> tuple[tuple[float, float, float], ...]:
     """Starts at rest (phi, theta, psi) [rad]: the grid {-t, 0, t}^2 x {-y, -y/2, 0, y/2, y}
@@ -190,7 +179,6 @@ def robustness_jobs(controller: str, gains: str, *, mc_n: int, mc_seed: int = MC
                                          monte_carlo_jobs)
     from quadrig_mj.studies.tuning import controller_config
 
-    g = gain_set(gains)
     if isinstance(mc_n, bool) or not isinstance(mc_n, int) or mc_n < 0:
         raise QuadrigError(f"Monte-Carlo plants {mc_n!r} must be a whole number >= 0")
     jobs: list[Any] = []
@@ -202,17 +190,17 @@ def robustness_jobs(controller: str, gains: str, *, mc_n: int, mc_seed: int = MC
         spec = load_scenario(MC_SCENARIO).with_overrides(duration_s=duration_s)
         add(monte_carlo_jobs([controller], mc_n, mc_seed, spec.scenario,
                              PlantSpread.uniform(sigma),
-                             {controller: controller_config(controller, spec, None, g)}),
+                             {controller: controller_config(controller, spec, None, gains)}),
             MC_GROUP)
     for name in scenarios:
         spec = load_scenario(name).with_overrides(duration_s=duration_s)
         add([Job(job_id=0, controller=controller, scenario=spec.scenario,
-                 config=Job.freeze(controller_config(controller, spec, None, g)))], name)
+                 config=Job.freeze(controller_config(controller, spec, None, gains)))], name)
     starts = start_grid() if starts is None else tuple(starts)
     for group, name in start_rigs if starts else ():
         spec = load_scenario(name).with_overrides(duration_s=start_duration_s)
         add(initial_state_jobs(controller, starts, spec.scenario,
-                               controller_config(controller, spec, None, g)), group)
+                               controller_config(controller, spec, None, gains)), group)
     return jobs
 
 
