@@ -9,6 +9,12 @@ before every one (zero-order hold), and classify the new state. :func:`simulate`
 batch of one; :func:`run_batch` is the batch; :class:`Loop` is the same loop driven from
 outside (the dm_env and gym environments, whose agent is the controller).
 
+The plant is one of three engines behind the same (N, ...) arrays in MuJoCo's layout:
+:class:`DataEngine` (one ``MjData``, N = 1), :class:`BatchEngine` (``mujoco.batch``) or,
+for scenarios with ``plant_model = "seed-equations"``, :class:`SeedEngine` (the seed's
+eqs. 2.1-2.3 integrated between the samples); everything else in the loop is the same
+code for all three.
+
 Each law is applied here once, vectorized over the runs: the rotor law
 (:mod:`quadrig_mj.plant.rotor`), sensors and board (:mod:`quadrig_mj.sim.hardware`),
 faults (:mod:`quadrig_mj.sim.faults`) and the statuses (:mod:`quadrig_mj.sim.scenario`).
@@ -29,6 +35,7 @@ aerodynamic ctrl that is not finite or beyond that threshold (which MuJoCo would
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -41,11 +48,13 @@ import numpy as np
 from quadrig_controllers.base import accepts_ref, as_batch
 from quadrig_mj.errors import QuadrigError
 from quadrig_mj.limits import MAX_LOOP_BYTES
+from quadrig_mj.plant.analytic import LumpedParams, seed_rhs
 from quadrig_mj.plant.model import Rig
 from quadrig_mj.plant.rotor import aero_ctrl, motor_ctrl
 from quadrig_mj.sim.faults import FaultPlan
 from quadrig_mj.sim.hardware import Actuators, Sensors
-from quadrig_mj.sim.scenario import DIVERGED, LIMIT_HIT, OK, SATURATED, Scenario
+from quadrig_mj.sim.scenario import (DIVERGED, LIMIT_HIT, OK, SATURATED, SEED_EQUATIONS,
+                                     Scenario)
 
 #: MuJoCo's threshold for a huge value (``mjMAXVAL``): beyond it mj_step warns and resets.
 MAX_VALUE = 1e10
@@ -175,7 +184,34 @@ def _batch_rigs(scenarios: Sequence[Scenario], rigs: Sequence[Rig | None] | None
     return out
 
 
-class BatchEngine:
+class _RotorLaw:
+    """The rotor law on MuJoCo's actuators (:mod:`quadrig_mj.plant.rotor`), written once for
+    both MuJoCo engines: :meth:`drive` sets the speed servos, :meth:`sample` writes the
+    aerodynamic ctrl from the actual propeller speeds before every physics step."""
+
+    qvel: np.ndarray
+    ctrl: np.ndarray
+
+    def _bind_rotors(self, rig: Rig, ff: np.ndarray, substeps: int) -> None:
+        self.imotor, self.iaero, self.iprop = rig.motor, rig.aero, rig.prop_dof
+        self.ff, self.substeps = ff, substeps
+
+    def step(self, ids: np.ndarray | None) -> None:
+        raise NotImplementedError
+
+    def drive(self, omega: np.ndarray) -> None:
+        """Rotor-speed commands (N, 4) [rad/s], after the board, to the speed servos."""
+        self.ctrl[:, self.imotor] = motor_ctrl(omega, self.ff)
+
+    def sample(self, ids: np.ndarray | None, scale: np.ndarray | None) -> None:
+        """One control period of the runs ``ids`` (None: all): the rotor law, then a
+        physics step, ``substeps`` times (``scale``: each rotor's remaining thrust)."""
+        for _ in range(self.substeps):
+            self.ctrl[:, self.iaero] = aero_ctrl(self.qvel[:, self.iprop], scale)
+            self.step(ids)
+
+
+class BatchEngine(_RotorLaw):
     """N simulations on ``mujoco.batch`` (one model per simulation if they differ), seen
     through live (N, ...) arrays: the loop's engine for N > 1."""
 
@@ -200,7 +236,7 @@ class BatchEngine:
         self.batch.step(ids)
 
 
-class DataEngine:
+class DataEngine(_RotorLaw):
     """One simulation on one ``MjData`` with ``mj_step``, seen through the same live (1, ...)
     arrays as :class:`BatchEngine`: the loop's engine for N = 1, where a batch call's fixed
     cost (loading and saving the state row) would add about a bare step's time to each
@@ -226,14 +262,122 @@ class DataEngine:
         mujoco.mj_step(self.model, self.data)
 
 
+def _stacked_params(rigs: Sequence[Rig]) -> LumpedParams:
+    """Each run's lumped parameters as one record of (N,) arrays (``seed_accel`` is
+    elementwise, so row i of a stacked call is run i's own computation, bit for bit)."""
+    lumps = [LumpedParams.from_rig(r.params) for r in rigs]
+    return LumpedParams(**{f.name: np.array([getattr(p, f.name) for p in lumps])
+                           for f in dataclasses.fields(LumpedParams)})
+
+
+class SeedEngine:
+    """The seed's eqs. 2.1-2.3 as the plant (``plant_model = "seed-equations"``), seen
+    through the same live (N, ...) MuJoCo-layout arrays as the MuJoCo engines, so the loop,
+    its sensors, board, faults, observers and statuses are the same code for both plants.
+
+    Plant: :func:`quadrig_mj.plant.analytic.seed_rhs` (corrected conventions, the
+    controllers' own equations) with each run's lumped parameters
+    ``LumpedParams.from_rig(rig.params)`` of its compiled (possibly perturbed) rig, so a
+    ``[plant]`` perturbation changes the plant and not the controllers' model, as on
+    MuJoCo. Rotors: the seed's ideal speed control -- the rotor law of
+    :mod:`quadrig_mj.plant.rotor` with its speed servo taken as exact (on MuJoCo its time
+    constant Jp/kv is 10 us): each rotor turns at its command after the board (clipped to
+    the rig's limits, quantized, delayed by :class:`~quadrig_mj.sim.hardware.Actuators`)
+    for the whole control period (zero-order hold), and that is the speed the loop reads
+    back. Joint stops end a run through the loop's own classification (``stops = "end"``);
+    nothing holds the frame, there is no spin-up reaction, no motor lag and no applied
+    torque (the scenario refuses what this plant cannot model).
+
+    Integration: classical fixed-step RK4, ``substeps`` steps of the scenario's physics
+    step h per control period (1 ms by default) -- not ``solve_ivp``. Between samples the
+    rotor speeds are constant, so the right-hand side is a smooth quadratic in the rates
+    whose Jacobian has entries of the order of Jp Omega_r / I and the rates times inertia
+    ratios (below 10 1/s on this rig: h lambda < 0.01 at 1 ms); RK4's local error
+    ~ (h lambda)^5 / 120 is then at the rounding level of the state, and a closed loop
+    through this engine agrees with the same loop integrated by ``solve_ivp`` (DOP853,
+    rtol 1e-12) to 2e-13 rad (measured; asserted below 1e-9 in
+    ``tests/test_seed_plant.py``). A fixed step keeps what an adaptive one would lose:
+    one vectorized step for all runs whose numbers do not depend on the other runs of the
+    batch (every operation is elementwise), at a fraction of ``solve_ivp``'s cost.
+    """
+
+    def __init__(self, rigs: Sequence[Rig], substeps: int) -> None:
+        r0 = rigs[0]
+        m = self.model = r0.model
+        n = len(rigs)
+        self.qpos, self.qvel = np.zeros((n, m.nq)), np.zeros((n, m.nv))
+        self.ctrl, self.act = np.zeros((n, m.nu)), np.zeros((n, m.na))
+        self.xfrc = np.zeros((n, m.nbody, 6))
+        self._time = np.zeros(n)
+        self.iq, self.iv = r0.angle_qpos, r0.angle_dof
+        self.iprop, self.iprop_q = r0.prop_dof, r0.prop_qpos
+        self.h, self.substeps = float(m.opt.timestep), substeps
+        self.params = _stacked_params(rigs)
+        self._sub: tuple[bytes, LumpedParams] | None = None  # parameters of a subset of runs
+        self.omega = np.zeros((n, 4))  # the speeds the rotors hold [rad/s]
+
+    def reset(self, keyframe: int) -> None:
+        m = self.model
+        self.qpos[:], self.qvel[:] = m.key_qpos[keyframe], m.key_qvel[keyframe]
+        self.ctrl[:], self._time[:] = m.key_ctrl[keyframe], m.key_time[keyframe]
+        self.act[:] = m.key_act[keyframe]
+
+    def forward(self) -> None:
+        self.omega = self.qvel[:, self.iprop].copy()
+
+    def times(self) -> np.ndarray:
+        return self._time
+
+    def drive(self, omega: np.ndarray) -> None:
+        """Rotor-speed commands (N, 4) [rad/s], after the board: the speeds held over the
+        next control period (ideal speed control)."""
+        self.omega = np.array(omega, dtype=float)
+
+    def _params(self, ids: np.ndarray) -> LumpedParams:
+        key = ids.tobytes()
+        if self._sub is None or self._sub[0] != key:
+            p = self.params
+            self._sub = key, LumpedParams(**{f.name: getattr(p, f.name)[ids]
+                                             for f in dataclasses.fields(LumpedParams)})
+        return self._sub[1]
+
+    def sample(self, ids: np.ndarray | None, scale: np.ndarray | None) -> None:
+        """One control period of the runs ``ids`` (None: all) by RK4 at the physics step."""
+        if scale is not None:  # Scenario refuses rotor faults on this plant
+            raise QuadrigError("the seed's equations model no rotor faults")
+        rows = slice(None) if ids is None else ids
+        p = self.params if ids is None else self._params(ids)
+        w = self.omega[rows]
+        x = np.concatenate([self.qpos[rows][:, self.iq], self.qvel[rows][:, self.iv]], axis=1)
+        h = self.h
+        with np.errstate(all="ignore"):  # a diverging run ends on its non-finite state
+            for _ in range(self.substeps):
+                k1 = seed_rhs(p, x, w)
+                k2 = seed_rhs(p, x + (0.5 * h) * k1, w)
+                k3 = seed_rhs(p, x + (0.5 * h) * k2, w)
+                k4 = seed_rhs(p, x + h * k3, w)
+                x = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        dt = self.substeps * h
+        if ids is None:
+            self.qpos[:, self.iq], self.qvel[:, self.iv] = x[:, :3], x[:, 3:]
+            self.qpos[:, self.iprop_q] += w * dt
+            self.qvel[:, self.iprop] = w
+            self._time += dt
+        else:
+            self.qpos[np.ix_(ids, self.iq)], self.qvel[np.ix_(ids, self.iv)] = x[:, :3], x[:, 3:]
+            self.qpos[np.ix_(ids, self.iprop_q)] += w * dt
+            self.qvel[np.ix_(ids, self.iprop)] = w
+            self._time[ids] += dt
+
+
 class Loop:
     """N runs in lockstep, driven one control sample at a time.
 
     ``observe()`` applies the faults due at the current sample and returns what the
     controllers see; ``act(omega, saturated)`` applies the commands, steps the physics and
     classifies every active run. Scenarios must share the control period and physics
-    step and the plant's data layout (model file, motor lag); plants, durations, hardware
-    and faults may differ per run.
+    step and the plant's data layout (model file, motor lag, plant model); plants,
+    durations, hardware and faults may differ per run.
 
     Parameters
     ----------
@@ -258,7 +402,8 @@ class Loop:
         self.rigs = _batch_rigs(self.scenarios, rigs)
         layouts = {sc.layout_key for sc in self.scenarios}
         if len(layouts) > 1:
-            raise QuadrigError(f"one loop needs one plant layout (model file, motor lag); got "
+            raise QuadrigError(f"one loop needs one plant layout (model file, motor lag, plant "
+                               f"model); got "
                                f"{sorted(map(str, layouts))}")
         steps = {sc.substeps(r.model.opt.timestep) for sc, r in zip(self.scenarios, self.rigs)}
         periods = {sc.control_period_s for sc in self.scenarios}
@@ -280,12 +425,21 @@ class Loop:
                                f"than the limit of {MAX_LOOP_BYTES / 2**30:.0f} GiB "
                                "(quadrig_mj/limits.py): run fewer or shorter runs at once")
 
-        # ---- the engine: one batch, each run on its own model if plants differ
+        # ---- the engine: the seed's equations, or one batch with each run on its own model
+        # if plants differ
         key = mujoco.mj_name2id(m0, mujoco.mjtObj.mjOBJ_KEY, "hover")
         if key < 0:
             raise QuadrigError(f"model {rig0.path} lacks keyframe 'hover'")
-        eng = self.engine = (DataEngine(m0) if n == 1 else
-                             BatchEngine([r.model for r in self.rigs], nthread))
+        params = [r.params for r in self.rigs]
+        self.ff = np.array([p.d / p.kv for p in params])[:, None]  # servo drag feed-forward
+        eng: SeedEngine | _RotorLaw
+        if self.scenarios[0].plant_model == SEED_EQUATIONS:
+            eng = SeedEngine(self.rigs, self.substeps)
+        else:
+            eng = (DataEngine(m0) if n == 1 else
+                   BatchEngine([r.model for r in self.rigs], nthread))
+            eng._bind_rotors(rig0, self.ff, self.substeps)
+        self.engine = eng
         self.qpos, self.qvel, self.ctrl, self.xfrc = eng.qpos, eng.qvel, eng.ctrl, eng.xfrc
         eng.reset(key)
         self.iq, self.iv = rig0.angle_qpos, rig0.angle_dof
@@ -299,8 +453,6 @@ class Loop:
         eng.forward()
 
         # ---- per-run constants
-        params = [r.params for r in self.rigs]
-        self.ff = np.array([p.d / p.kv for p in params])[:, None]  # servo drag feed-forward
         lims = np.array([[r.joint_range(j) for j in ("phi", "theta", "psi")] for r in self.rigs])
         self.lo, self.hi = lims[:, :, 0], lims[:, :, 1]
         self.hold = np.array([sc.stops == "hold" for sc in self.scenarios])
@@ -424,7 +576,7 @@ class Loop:
                 self.omega_out[k, act] = out[act]
         self.omega_sent = out
         self._sat = sat
-        self.ctrl[:, self.imotor] = motor_ctrl(out, self.ff)
+        self.engine.drive(out)
 
     def advance(self) -> None:
         """Run the physics of sample ``k`` (the rotor law before every physics step) and
@@ -435,9 +587,7 @@ class Loop:
         if ids is not None and not len(ids):
             return
         scale = None if self.thrust_scale is None else self.faults.thrust_scale
-        for _ in range(self.substeps):
-            self.ctrl[:, self.iaero] = aero_ctrl(self.qvel[:, self.iprop], scale)
-            self.engine.step(ids)
+        self.engine.sample(ids, scale)
         self._classify(k, self._sat)
 
     def act(self, omega: np.ndarray, saturated: np.ndarray) -> None:
@@ -552,7 +702,8 @@ def run_batch(scenarios: Sequence[Scenario], controllers: Sequence[Any], *,
     interface (:class:`quadrig_controllers.base.Controller`) is used as it is; any other
     object with ``update(t, x, omega) -> Command`` and ``reset()`` gets one copy per run.
     ``observers[i]`` watch run i. Runs whose plants differ in data layout (model file,
-    motor lag) or whose timing differs go into separate loops, one after the other. See
+    motor lag, plant model) or whose timing differs go into separate loops, one after the
+    other. See
     :class:`Loop` for the other parameters.
     """
     n = len(scenarios)

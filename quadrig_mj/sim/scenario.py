@@ -38,6 +38,11 @@ OK, DIVERGED, LIMIT_HIT, SATURATED = "ok", "diverged", "limit-hit", "saturated"
 STATUSES = (OK, DIVERGED, LIMIT_HIT, SATURATED)
 #: Accepted values of :attr:`Scenario.stops`.
 STOP_MODES = ("end", "hold")
+#: Accepted values of :attr:`Scenario.plant_model`: the rig in MuJoCo (the exact gimbal,
+#: default) or the seed's own eqs. 2.1-2.3 with the controllers' lumped parameters
+#: (:class:`quadrig_mj.sim.loop.SeedEngine`).
+MUJOCO, SEED_EQUATIONS = "mujoco", "seed-equations"
+PLANT_MODELS = (MUJOCO, SEED_EQUATIONS)
 
 
 @dataclass(frozen=True)
@@ -54,6 +59,14 @@ class Scenario:
     run or "hold" the frame), ``max_saturation_s`` [s] ends a run whose command stays cut
     by the limits that long (``None``: never), ``seed`` seeds the run's own random
     generator (sensor noise), ``recovery`` decides whether a run recovered.
+
+    ``plant_model`` is what is simulated: ``"mujoco"`` (the rig of the MJCF) or
+    ``"seed-equations"`` (eqs. 2.1-2.3 with the lumped parameters of the same, perturbed,
+    MJCF, integrated between control samples: :class:`~quadrig_mj.sim.loop.SeedEngine`).
+    The seed's equations hold no motor lag, joint stops that catch the frame, rotor faults
+    or applied torques: a seed-equations scenario with ``motor_lag``, ``stops = "hold"``
+    or a rotor or torque fault is refused (sensors, board and sensor dropouts work on both
+    plants: they are the loop's, not the plant's).
 
     ``reference`` is what the angles should follow (:class:`~quadrig_mj.sim.reference.Reference`;
     the default, zero, is regulation to level); it must stay inside the joint ranges over the
@@ -77,6 +90,7 @@ class Scenario:
     seed: int = 0
     recovery: Recovery = field(default_factory=Recovery)
     reference: Reference = field(default_factory=Reference)
+    plant_model: str = MUJOCO
 
     def __post_init__(self) -> None:
         def finite_pos(name: str, v: Any) -> None:
@@ -124,8 +138,26 @@ class Scenario:
                 and self.seed >= 0):
             raise QuadrigError(f"scenario {self.name}: seed = {self.seed!r} must be an "
                                "integer >= 0")
+        self._check_plant_model()
         check_horizon(f"scenario {self.name}", self.duration_s,
                       math.ceil(self.duration_s / self.control_period_s - 1e-9))
+
+    def _check_plant_model(self) -> None:
+        """A known plant model, and nothing the seed's equations cannot model."""
+        where = f"scenario {self.name}: plant_model = {self.plant_model!r}"
+        if self.plant_model not in PLANT_MODELS:
+            raise QuadrigError(f"{where} must be one of {', '.join(PLANT_MODELS)}")
+        if self.plant_model != SEED_EQUATIONS:
+            return
+        if self.motor_lag:
+            raise QuadrigError(f"{where} has no motor lag: set motor_lag = false")
+        if self.stops == "hold":
+            raise QuadrigError(f"{where} has no joint stops to hold the frame: use "
+                               "stops = \"end\"")
+        for f in self.faults:
+            if isinstance(f, (RotorFault, TorqueDisturbance)):
+                raise QuadrigError(f"{where} cannot model the {type(f).__name__} at "
+                                   f"t = {f.start_s} s (only sensor dropouts)")
 
     @property
     def rng_seed(self) -> int | None:
@@ -189,5 +221,6 @@ class Scenario:
 
     @property
     def layout_key(self) -> tuple:
-        """What the plant's data layout depends on (one ``mujoco.batch`` holds one layout)."""
-        return (self.model_path, self.motor_lag)
+        """What the plant's data layout depends on (one ``mujoco.batch`` holds one layout;
+        one loop, one plant model)."""
+        return (self.model_path, self.motor_lag, self.plant_model)

@@ -9,6 +9,8 @@ A scenario file holds everything that defines a run except (optionally) the cont
     control_period_s = 0.001         # [s], a whole multiple of the physics step
     motor_lag = false                # first-order motor lag (models/rig.xml)
     model = "../models/rig.xml"      # optional MJCF, relative to this file
+    plant_model = "mujoco"           # or "seed-equations": the seed's eqs. 2.1-2.3 as the
+                                     # plant (quadrig_mj.sim.loop.SeedEngine)
 
     [initial]
     angles_rad = [0.5, 0.3, -0.2]    # (phi, theta, psi) [rad]
@@ -57,20 +59,22 @@ from quadrig_mj.sim.faults import REALISM_KEYS, realism_from_tables
 from quadrig_mj.plant.model import Perturbation, load_nominal_joint_ranges, load_nominal_params
 from quadrig_mj.sim.reference import Reference, parse_reference
 from quadrig_mj.resources import SCENARIOS, package_dir
-from quadrig_mj.sim.scenario import Scenario
+from quadrig_mj.sim.scenario import MUJOCO, Scenario
 
 #: Directory of the built-in scenarios (``scenarios/``, package data).
 SCENARIO_DIR = package_dir(SCENARIOS)
 #: The built-ins, in report order.
 PAPER = ("nominal", "uncertain")
+#: The same two runs with the seed's own equations as the plant (``plant_model``).
+PAPER_SEED = ("nominal_seed", "uncertain_seed")
 #: Hardware realism (docs/hardware.md) and the fault scenarios built on it.
 REALISTIC, FAULTS = "realistic", ("rotor_loss", "sensor_dropout", "torque_step", "stops")
 #: Reference tracking in the spirit of the Quanser 3 DOF Hover labs (docs/references.md).
 REFERENCES = ("yaw_step", "pitch_step", "roll_step", "yaw_sweep")
-BUILTINS = PAPER + (REALISTIC,) + FAULTS + REFERENCES
+BUILTINS = PAPER + PAPER_SEED + (REALISTIC,) + FAULTS + REFERENCES
 
 _TOP = {"name", "description", "duration_s", "timestep_s", "control_period_s", "motor_lag",
-        "model", "initial", "plant", "controller", "reference"} | REALISM_KEYS
+        "model", "initial", "plant", "controller", "reference", "plant_model"} | REALISM_KEYS
 _INITIAL = {"angles_rad", "rates_rad_s"}
 _PLANT = {"inertia", "jp", "b", "d"}
 _CONTROLLER = {"name", "config"}
@@ -94,13 +98,17 @@ class ScenarioSpec:
         return self.scenario.name
 
     def with_overrides(self, *, initial_angles_rad: tuple[float, float, float] | None = None,
-                       duration_s: float | None = None) -> "ScenarioSpec":
-        """A copy with another initial attitude [rad] and/or horizon [s] (checked again)."""
+                       duration_s: float | None = None,
+                       plant_model: str | None = None) -> "ScenarioSpec":
+        """A copy with another initial attitude [rad], horizon [s] and/or plant model
+        (``"mujoco"``, ``"seed-equations"``), checked again."""
         changes: dict[str, Any] = {}
         if initial_angles_rad is not None:
             changes["initial_angles_rad"] = tuple(float(a) for a in initial_angles_rad)
         if duration_s is not None:
             changes["duration_s"] = float(duration_s)
+        if plant_model is not None:
+            changes["plant_model"] = plant_model
         sc = dataclasses.replace(self.scenario, **changes)
         check_timing(sc)
         sc.check_reference(load_nominal_joint_ranges(sc.model_path))
@@ -221,6 +229,7 @@ def parse_scenario(data: Mapping[str, Any], *, source: str = "<scenario>",
     timestep = _positive(data, "timestep_s", where, required=False)
     period = _positive(data, "control_period_s", where, required=True)
     motor_lag = _bool(data, "motor_lag", where, False)
+    plant_model = _string(data, "plant_model", where, MUJOCO)  # value checked by Scenario
     model_path = None
     if "model" in data:
         m = _string(data, "model", where, "")
@@ -246,7 +255,7 @@ def parse_scenario(data: Mapping[str, Any], *, source: str = "<scenario>",
                         duration_s=duration, timestep_s=timestep, control_period_s=period,
                         perturbation=Perturbation(**factors), motor_lag=motor_lag,
                         model_path=model_path, description=description, reference=reference,
-                        **realism_from_tables(dict(data), where))
+                        plant_model=plant_model, **realism_from_tables(dict(data), where))
     check_timing(scenario)
     scenario.check_reference(load_nominal_joint_ranges(scenario.model_path))
     controller, config = None, {}
