@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from quadrig_mj.cli.main import main
-from quadrig_mj.report.reproduction import TABLES, load_paper_reference
+from quadrig_mj.report.reproduction import SEED_TABLES, TABLES, load_paper_reference
 
 from conftest import REPO
 
@@ -24,7 +24,8 @@ def regenerated(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return out
 
 
-@pytest.mark.parametrize("name", [f"{t.key}.csv" for t in TABLES] + ["reproduction.md"])
+@pytest.mark.parametrize("name", [f"{t.key}.csv" for t in TABLES + SEED_TABLES]
+                         + ["reproduction.md"])
 def test_committed_tables_are_what_the_code_produces(regenerated: Path, name: str) -> None:
     # The simulation is deterministic and the files hold every number rounded (CSV: 5
     # significant digits, markdown: as printed), so regenerating gives the same text; a
@@ -56,7 +57,7 @@ def _paper_strings() -> set[str]:
 def test_paper_values_appear_only_in_quoting_columns(regenerated: Path) -> None:
     quotes = _paper_strings()
     assert len(quotes) == 16
-    for t in TABLES:
+    for t in TABLES + SEED_TABLES:
         with open(regenerated / f"{t.key}.csv") as f:
             for row in csv.DictReader(f):
                 for k, v in row.items():
@@ -78,3 +79,28 @@ def test_paper_values_appear_only_in_quoting_columns(regenerated: Path) -> None:
     text = "\n".join(kept)
     for q in quotes:
         assert not re.search(rf"(?<![\d.]){re.escape(q)}(?!\d)", text), q
+
+
+def test_seed_equation_tables_have_the_paper_tables_columns_and_a_computed_comparison(
+        regenerated: Path) -> None:
+    md = (regenerated / "reproduction.md").read_text()
+    for t, base in zip(SEED_TABLES, TABLES):
+        with open(regenerated / f"{t.key}.csv") as f:
+            seed = list(csv.DictReader(f))
+        with open(regenerated / f"{base.key}.csv") as f:
+            mj = list(csv.DictReader(f))
+        assert list(seed[0]) == list(mj[0])  # the same columns
+        assert [r["controller"] for r in seed] == [r["controller"] for r in mj]
+        # the paper's quotes are the same table's, in the same columns
+        for a, b in zip(seed, mj):
+            assert {k: v for k, v in a.items() if k.startswith("paper_")} == \
+                {k: v for k, v in b.items() if k.startswith("paper_")}
+        # the plants differ: no controller has the same ITSE on both
+        assert all(a["itse_rad2_s2"] != b["itse_rad2_s2"] for a, b in zip(seed, mj))
+        assert f"scenario `{t.scenario}`" in md
+        # the comparison names both orders as the CSVs give them
+        order = [r["controller"] for r in sorted(seed, key=lambda r: (float(r["itse_rad2_s2"]),
+                                                                     r["controller"]))]
+        line = next(x for x in md.splitlines()
+                    if x.startswith(f"**What the plant moves** (`{base.scenario}`"))
+        assert ", ".join(order) in line

@@ -1,15 +1,20 @@
 """The reproduction of the seed's Tables 2.1-2.2 and Figures 2.3-2.4 (``quadrig compare``).
 
-Runs every controller (tuned gains) on the ``nominal`` and ``uncertain`` scenarios, then
-writes into one directory (``quadrig compare``: ``./compare``, ``--out-dir``, or with
-``--docs`` the checkout's ``docs/``):
+Runs every controller (tuned gains) on the ``nominal`` and ``uncertain`` scenarios, and on
+the same two with the seed's own equations as the plant (``nominal_seed``,
+``uncertain_seed``: ``plant_model = "seed-equations"``), then writes into one directory
+(``quadrig compare``: ``./compare``, ``--out-dir``, or with ``--docs`` the checkout's
+``docs/``):
 
 * ``table_2_1.csv``, ``table_2_2.csv`` -- quadrig's metrics with % differences against
   LQR (as the seed gives them) and, in columns named ``paper_*_quoted``, the seed's values;
+* ``table_2_1_seed.csv``, ``table_2_2_seed.csv`` -- the same columns for the runs on the
+  seed's equations (the paper's setting: the controllers' model is the plant);
 * ``fig_2_3.png``, ``fig_2_4.png`` -- every controller's response, accurate and uncertain
   plant;
-* ``reproduction.md`` -- setup, both tables in markdown, rankings compared, the figures
-  and what differs from the paper and why.
+* ``reproduction.md`` -- setup, both tables in markdown, rankings compared, the figures,
+  the seed-equation tables with how the plant moves the ITSE ranking (computed), and what
+  differs from the paper and why.
 
 The seed's numbers come only from ``docs/paper_reference.toml`` (quotes) and appear only in
 the quoting columns. Everything written is a deterministic function of the code, the model
@@ -34,6 +39,7 @@ from quadrig_mj.api import RunOutput
 from quadrig_mj.errors import QuadrigError
 from quadrig_mj.outputs import AtomicOutput, write_output
 from quadrig_mj.resources import DOCS, resource_path
+from quadrig_mj.sim.scenario import SEED_EQUATIONS
 from quadrig_mj.studies.tuning import Mapper
 
 #: The seed's table values, quoted (reference only; ``docs/paper_reference.toml``, package data).
@@ -45,16 +51,27 @@ DEFAULT_OUT_DIR = Path("compare")
 
 @dataclass(frozen=True)
 class Table:
-    key: str        # paper_reference.toml table and file stem
+    key: str        # file stem (and paper_reference.toml table unless ``quotes`` is given)
     title: str      # "Table 2.1"
     scenario: str   # built-in scenario
     figure: str     # "Figure 2.3"
     figure_file: str
+    quotes: str = ""  # paper_reference.toml table of the quoted values (default: ``key``)
+
+    @property
+    def paper_key(self) -> str:
+        return self.quotes or self.key
 
 
 TABLES = (
     Table("table_2_1", "Table 2.1", "nominal", "Figure 2.3", "fig_2_3.png"),
     Table("table_2_2", "Table 2.2", "uncertain", "Figure 2.4", "fig_2_4.png"),
+)
+#: The same two tables with the seed's own equations 2.1-2.3 as the plant (scenarios
+#: ``nominal_seed``, ``uncertain_seed``: the paper's setting), quoting the same paper tables.
+SEED_TABLES = (
+    Table("table_2_1_seed", "Table 2.1", "nominal_seed", "", "", quotes="table_2_1"),
+    Table("table_2_2_seed", "Table 2.2", "uncertain_seed", "", "", quotes="table_2_2"),
 )
 
 #: Significant digits of the numbers in the CSV files (the test compares them exactly).
@@ -87,12 +104,12 @@ def batch_mapper(fn: Any, jobs: Any) -> list[RunOutput]:
 
 def run_all(mapper: Mapper = batch_mapper,
             names: Sequence[str] | None = None) -> dict[tuple[str, str], RunOutput]:
-    """The controllers ``names`` (default: every registered one) on both scenarios:
-    ``{(scenario, controller): RunOutput}``."""
+    """The controllers ``names`` (default: every registered one) on both scenarios, each on
+    the MuJoCo plant and on the seed's equations: ``{(scenario, controller): RunOutput}``."""
     import quadrig_controllers
 
     names = quadrig_controllers.names() if names is None else tuple(names)
-    jobs = [Job(c, t.scenario) for t in TABLES for c in names]
+    jobs = [Job(c, t.scenario) for t in TABLES + SEED_TABLES for c in names]
     return {(j.scenario, j.controller): out for j, out in zip(jobs, mapper(run_job, jobs))}
 
 
@@ -132,7 +149,7 @@ def table_rows(outputs: Mapping[tuple[str, str], RunOutput], table: Table,
     names = [c for c in controllers_of(outputs) if (table.scenario, c) in outputs]
     ours = {c: outputs[(table.scenario, c)].metrics for c in names}
     ref = ours.get("lqr")
-    quoted = {c: q for c, q in paper[table.key].items() if isinstance(q, dict)}
+    quoted = {c: q for c, q in paper[table.paper_key].items() if isinstance(q, dict)}
     in_paper = [c for c in names if c in quoted]
     r_ours = ranks([ours[c].itse for c in names])
     r_paper = dict(zip(in_paper, ranks([quoted[c]["itse"] for c in in_paper])))
@@ -305,6 +322,11 @@ def _scenario_lines(name: str) -> list[str]:
     plant = ("the controllers' model (no perturbation)" if p.is_identity else
              f"inertias × ({', '.join(f'{k:g}' for k in p.inertia)}), Jp × {p.jp:g}, "
              f"b × {p.b:g}, d × {p.d:g} relative to the controllers' model")
+    if sc.plant_model == SEED_EQUATIONS:
+        plant = ("the seed's eqs. 2.1-2.3 (RK4 at the physics step) with the lumped "
+                 "parameters of the rig, " + plant)
+        plant = plant.replace("the controllers' model (no perturbation)",
+                              "the controllers' model exactly (no perturbation)")
     w_ss = controllers_model(sc).omega_hover
     return [f"- `{sc.name}` (`scenarios/{sc.name}.toml`): x0 = (φ, θ, ψ) = "
             f"({', '.join(f'{a:g}' for a in sc.initial_angles_rad)}) rad at rest, horizon "
@@ -365,7 +387,8 @@ def ranking_comparison(rows: Sequence[Mapping[str, Any]]) -> str:
 
 
 def write_report(outputs: Mapping[tuple[str, str], RunOutput], out_dir: Path) -> list[Path]:
-    """Write the CSV tables, the figures and ``reproduction.md`` into ``out_dir``."""
+    """Write the CSV tables, the figures and ``reproduction.md`` into ``out_dir``
+    (the seed-equations tables only when ``outputs`` has their runs)."""
     from quadrig_mj.sim.metrics import SETTLE_TOL_RAD
     from quadrig_mj.studies.tuning import CORNERS
 
@@ -373,6 +396,7 @@ def write_report(outputs: Mapping[tuple[str, str], RunOutput], out_dir: Path) ->
     paper = load_paper_reference()
     written: list[Path] = []
     rows_by_table: dict[str, list[dict[str, Any]]] = {}
+    everything, outputs = outputs, _of_tables(outputs, TABLES)  # the MuJoCo plant's runs
     horizon = max(o.metrics.horizon_s for o in outputs.values())
     for t in TABLES:
         rows = table_rows(outputs, t, paper)
@@ -426,11 +450,105 @@ def write_report(outputs: Mapping[tuple[str, str], RunOutput], out_dir: Path) ->
                f"*{t.figure} analog*: φ, θ, ψ and the attitude effort "
                f"Σ|Ω_cmd − Ω_ss| of every controller on `{t.scenario}`. CSV: "
                f"[`{t.key}.csv`]({t.key}.csv).", ""]
+    md += seed_plant_section(everything, rows_by_table, paper, out_dir, written)
     md += ["## What differs from the paper, and why", ""] + discussion(outputs, rows_by_table)
     p = out_dir / "reproduction.md"
     write_output(p, "\n".join(md).rstrip() + "\n", True)
     written.append(p)
     return written
+
+
+def _of_tables(outputs: Mapping[tuple[str, str], RunOutput],
+               tables: Sequence[Table]) -> dict[tuple[str, str], RunOutput]:
+    """The runs of ``outputs`` on the scenarios of ``tables``."""
+    scenarios = {t.scenario for t in tables}
+    return {k: o for k, o in outputs.items() if k[0] in scenarios}
+
+
+def seed_plant_section(outputs: Mapping[tuple[str, str], RunOutput],
+                       mujoco_rows: Mapping[str, list[dict[str, Any]]],
+                       paper: Mapping[str, Any], out_dir: Path,
+                       written: list[Path]) -> list[str]:
+    """The Tables 2.1-2.2 analogs on the seed's equations: their CSV files (written into
+    ``out_dir`` and appended to ``written``) and the markdown section, each table followed
+    by how the plant changes the ITSE ranking (:func:`plant_comparison` against
+    ``mujoco_rows``, the MuJoCo tables' rows by key). Empty without seed-equations runs."""
+    seed = _of_tables(outputs, SEED_TABLES)
+    if not seed:
+        return []
+    md = ["## The same runs on the seed's own equations", "",
+          "The paper simulated its own equations, so its controllers' model was exact. "
+          "These tables repeat the two runs above with that plant: eqs. 2.1-2.3 (corrected "
+          "conventions, `quadrig_mj.plant.analytic.seed_rhs`) with the lumped parameters of "
+          "the same MJCF, integrated between control samples by RK4 at the physics step with "
+          "the rotor speeds held at their command (`SeedEngine`, `quadrig_mj/sim/loop.py`; "
+          "`docs/model.md`). On `nominal_seed` the plant *is* the controllers' model; on "
+          "`uncertain_seed` its lumped parameters are those of `uncertain`'s perturbed rig "
+          "while the controllers keep the nominal ones. Controllers, gains, initial state, "
+          "horizon, control period, rotor limits and metrics are those above: only the "
+          "plant differs, so what changes between the two sets of tables is what the plant, "
+          "not the controller, does to the ranking.", ""]
+    for t in SEED_TABLES:
+        md += _scenario_lines(t.scenario)
+    for t, base in zip(SEED_TABLES, TABLES):
+        if not any(sc == t.scenario for sc, _ in seed):
+            continue
+        rows = table_rows(seed, t, paper)
+        p = out_dir / f"{t.key}.csv"
+        write_output(p, csv_text(rows), True)
+        written.append(p)
+        md += ["", f"### {t.title} analog on the seed's equations: scenario `{t.scenario}`", "",
+               markdown_table(rows), "", ranking_comparison(rows), "", markdown_details(rows),
+               "", f"CSV: [`{t.key}.csv`]({t.key}.csv).", "",
+               plant_comparison(mujoco_rows.get(base.key, []), rows, base.scenario,
+                                t.scenario), ""]
+    return md
+
+
+def plant_comparison(mujoco: Sequence[Mapping[str, Any]], seed: Sequence[Mapping[str, Any]],
+                     mujoco_scenario: str, seed_scenario: str) -> str:
+    """How the ITSE ranking and values change from the MuJoCo plant's rows to the seed
+    equations' rows (the controllers both have), and which plant's order is the paper's."""
+    by_m = {r["controller"]: r for r in mujoco}
+    rows_s = [r for r in seed if r["controller"] in by_m]
+    if not rows_s:
+        return ""
+    names = [r["controller"] for r in rows_s]
+    rows_m = [by_m[c] for c in names]
+    r_m = dict(zip(names, ranks([r["itse_rad2_s2"] for r in rows_m])))
+    r_s = dict(zip(names, ranks([r["itse_rad2_s2"] for r in rows_s])))
+    order_m = ranking_line(rows_m, "itse_rad2_s2").replace(" < ", ", ")
+    order_s = ranking_line(rows_s, "itse_rad2_s2").replace(" < ", ", ")
+    moved = [f"{c} {r_m[c]} → {r_s[c]}" for c in names if r_m[c] != r_s[c]]
+    change = ", ".join(f"{c} {_pct_md(pct(r['itse_rad2_s2'], by_m[c]['itse_rad2_s2']))} %"
+                       for c, r in zip(names, rows_s))
+    text = (f"**What the plant moves** (`{mujoco_scenario}` on MuJoCo → `{seed_scenario}` on "
+            f"the seed's equations): ITSE order {order_m} → {order_s}: "
+            + ("the same order, so on this run the ranking is the controllers', not the "
+               "plant's" if not moved else
+               f"the plant alone moves {len(moved)} of {len(names)} controllers (ITSE rank "
+               + ", ".join(moved) + ")")
+            + f". ITSE on the seed's equations against the MuJoCo plant: {change}.")
+    status = [f"{c} {by_m[c]['status']} → {r['status']}" for c, r in zip(names, rows_s)
+              if by_m[c]["status"] != r["status"]]
+    if status:
+        text += " Status changes: " + ", ".join(status) + "."
+    text += (" Time in saturation (MuJoCo → seed's equations): "
+             + ", ".join(f"{c} {by_m[c]['saturation_time_s']:.3f} → "
+                         f"{r['saturation_time_s']:.3f} s" for c, r in zip(names, rows_s))
+             + ".")
+    quoted = [c for c, r in zip(names, rows_s) if r["paper_rank_itse"] is not None]
+    if quoted:
+        # the paper's ranks are among its own controllers: rank ours among those too
+        sub_m = dict(zip(quoted, ranks([by_m[c]["itse_rad2_s2"] for c in quoted])))
+        sub_s = dict(zip(quoted, ranks([r["itse_rad2_s2"] for r in rows_s
+                                        if r["controller"] in quoted])))
+        paper = {r["controller"]: r["paper_rank_itse"] for r in rows_s}
+        same_m = sum(sub_m[c] == paper[c] for c in quoted)
+        same_s = sum(sub_s[c] == paper[c] for c in quoted)
+        text += (f" Of the paper's {len(quoted)} controllers, {same_m} hold the paper's ITSE "
+                 f"place on the MuJoCo plant and {same_s} on the seed's equations.")
+    return text
 
 
 def _pcts(rows: Sequence[Mapping[str, Any]], key: str, names: Sequence[str]) -> str:
