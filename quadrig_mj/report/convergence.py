@@ -12,9 +12,10 @@ from quadrig_mj.outputs import AtomicOutput
 
 def plot_convergence(entries: Mapping[str, Mapping[str, Any]], path: str | Path,
                      force: bool = False) -> None:
-    """Per controller, the best score of each CMA-ES generation and the best so far
-    (log scale; a score of ``n * 1e6 + p90`` means ``n`` failed design runs), and the
-    number of candidates without a failure."""
+    """Per controller and CMA-ES generation: the fewest failed design runs of any
+    candidate, the 90th-percentile ITSE of the best candidate without failures so far,
+    and how many candidates had no failure (all read from the entries' ``history_*``:
+    a score is ``failures * FAILURE_PENALTY + p90``)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -22,21 +23,23 @@ def plot_convergence(entries: Mapping[str, Mapping[str, Any]], path: str | Path,
 
     from quadrig_mj.studies.robust import FAILURE_PENALTY
 
-    fig, (ax, ax2) = plt.subplots(2, 1, figsize=(7, 6), sharex=True,
-                                  gridspec_kw={"height_ratios": [3, 1]})
+    fig, (ax0, ax1, ax2) = plt.subplots(3, 1, figsize=(7, 7.5), sharex=True,
+                                        gridspec_kw={"height_ratios": [1, 2, 1]})
     for name, e in entries.items():
-        best = e.get("history_best", [])
-        so_far = e.get("history_best_so_far", [])
-        gens = range(1, len(best) + 1)
-        line, = ax.semilogy(gens, so_far, "-", label=f"{name} (best so far)")
-        ax.semilogy(gens, best, ".", color=line.get_color())
+        best = [float(v) for v in e.get("history_best", [])]
+        so_far = [float(v) for v in e.get("history_best_so_far", [])]
+        gens = list(range(1, len(best) + 1))
+        fails = [int(v // FAILURE_PENALTY) for v in best]
+        line, = ax0.plot(gens, fails, "-o", ms=3, label=name)
+        feas = [(g, v) for g, v in zip(gens, so_far) if v < FAILURE_PENALTY]
+        if feas:
+            ax1.plot(*zip(*feas), "-o", ms=3, color=line.get_color())
         ax2.plot(gens, e.get("history_feasible", []), "-o", ms=3, color=line.get_color())
-    ax.axhline(FAILURE_PENALTY, color="0.5", lw=0.8, ls="--")
-    ax.text(1, FAILURE_PENALTY * 1.2, "above: design runs failed (1e6 each)", fontsize=8,
-            color="0.4")
-    ax.set_ylabel("score: failures x 1e6 + p90 ITSE [rad² s²]")
-    ax.set_title("robust tuning (CMA-ES): best candidate per generation")
-    ax.legend(fontsize=8)
+    ax0.set_ylabel("fewest failed\ndesign runs")
+    ax0.set_title("robust tuning (CMA-ES), per generation")
+    ax0.legend(fontsize=8, ncol=2)
+    ax1.set_yscale("log")
+    ax1.set_ylabel("p90 ITSE [rad² s²]\nbest without failure so far")
     ax2.set_ylabel("candidates\nwithout failure")
     ax2.set_xlabel("generation")
     fig.tight_layout()
