@@ -10,16 +10,25 @@ from quadrig_mj.errors import QuadrigError
 
 
 def checked(name: str, defaults: Mapping[str, Any], config: Mapping[str, Any],
-            zero_ok: Collection[str] = (), integer: Collection[str] = ()) -> dict[str, Any]:
+            zero_ok: Collection[str] = (), integer: Collection[str] = (),
+            choices: Mapping[str, Collection[str]] | None = None) -> dict[str, Any]:
     """Validate merged config values against the types of ``defaults``.
 
-    Bool defaults take only bools; every other key takes a finite real number > 0
-    (>= 0 for keys in ``zero_ok``; a whole number for keys in ``integer``), returned as
-    float. Raises :class:`QuadrigError` naming the first bad value.
+    Bool defaults take only bools; keys in ``choices`` (string defaults) take one of their
+    strings; every other key takes a finite real number > 0 (>= 0 for keys in ``zero_ok``;
+    a whole number for keys in ``integer``), returned as float. Raises
+    :class:`QuadrigError` naming the first bad value.
     """
     out: dict[str, Any] = {}
+    choices = choices or {}
     for key, default in defaults.items():
         v = config[key]
+        if key in choices:
+            if not isinstance(v, str) or v not in choices[key]:
+                raise QuadrigError(f"controller {name}: {key} = {v!r} must be one of "
+                                   f"{', '.join(repr(c) for c in choices[key])}")
+            out[key] = v
+            continue
         if isinstance(default, bool):
             if not isinstance(v, bool):
                 raise QuadrigError(f"controller {name}: {key} = {v!r} must be true or false")

@@ -151,9 +151,10 @@ class TorqueController(Controller):
 
     Subclasses implement :meth:`torques` over N rows; a ``torques`` with a ``ref``
     parameter gets the reference (N, 6) or None, one without it (written before references)
-    is called with three arguments. ``info`` gets the requested torques
-    ``tau_x, tau_y, tau_z`` [N m], the allocator's ``tilt_scale`` [-] and ``yaw_clipped``
-    (0/1), each (N,), plus the subclass's own entries.
+    is called with three arguments; :meth:`adjust_torques` may then change them. ``info``
+    gets the torques handed to the allocator ``tau_x, tau_y, tau_z`` [N m], the
+    allocator's ``tilt_scale`` [-] and ``yaw_clipped`` (0/1), each (N,), plus the
+    subclass's own entries.
     """
 
     def __init__(self, model: LumpedParams, config: Mapping[str, Any] | None = None) -> None:
@@ -184,6 +185,12 @@ class TorqueController(Controller):
         """
         raise NotImplementedError
 
+    def adjust_torques(self, t: float, tau: np.ndarray, omega: np.ndarray) -> np.ndarray:
+        """The torques (N, 3) [N m] handed to the allocator, from those :meth:`torques`
+        asked for (``tau`` itself here; the yaw feed-forward of
+        :mod:`~quadrig_controllers.spinup` replaces the yaw entry)."""
+        return tau
+
     def update(self, t: float, x: np.ndarray, omega: np.ndarray,
                ref: np.ndarray | None = None) -> BatchCommand:
         x, omega = batch_inputs(x, omega)
@@ -193,6 +200,7 @@ class TorqueController(Controller):
                 tau, info = self.torques(t, x, omega, ref)
             else:
                 tau, info = self.torques(t, x, omega)
+            tau = self.adjust_torques(t, tau, omega)
             alloc = self.allocator(tau)
         info.update(tau_x=tau[:, 0].copy(), tau_y=tau[:, 1].copy(), tau_z=tau[:, 2].copy(),
                     tilt_scale=np.asarray(alloc.tilt_scale, dtype=float),

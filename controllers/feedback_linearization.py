@@ -45,10 +45,44 @@ import numpy as np
 from quadrig_mj.plant.analytic import LumpedParams, seed_accel, seed_torques
 
 from ._config import checked
-from .allocation import TorqueController
 from .base import tracking_error
+from .integral import IntegratingTorqueController, Integrator
+from .spinup import SpinUpFeedforward
 
 AXES = ("phi", "theta", "psi")
+
+#: The outer-loop options shared by feedback linearization and sliding mode, all off by
+#: default (the seed's laws): ``integral`` (integral term, gains ``ki_*`` [1/s^3] for
+#: feedback linearization, [1/s^2] for sliding mode), ``integral_limit`` [rad s] (bound on
+#: each ``|z_i|``) and ``spinup_feedforward`` (the yaw feed-forward of
+#: :mod:`~quadrig_controllers.spinup`).
+OUTER_OPTIONS: Mapping[str, Any] = {"integral": False, "integral_limit": 0.5,
+                                    "spinup_feedforward": False}
+
+
+def outer_state(ctrl: IntegratingTorqueController, model: LumpedParams) -> np.ndarray:
+    """Set up ``ctrl``'s options of :data:`OUTER_OPTIONS` (its checked ``config``): the
+    angle-error integrator ``integrators["z"]`` and the spin-up feed-forward; returns the
+    integral gains ``ki`` (3,) (zeros without integral action)."""
+    c = ctrl.config
+    if c["integral"]:
+        ctrl.integrators["z"] = Integrator(3, c["integral_limit"])
+    if c["spinup_feedforward"]:
+        ctrl.spinup = SpinUpFeedforward(model, ctrl.allocator)
+    ctrl.reset(1)
+    return np.array([c[f"ki_{a}"] for a in AXES]) if c["integral"] else np.zeros(3)
+
+
+def integral_term(ctrl: IntegratingTorqueController, ki: np.ndarray, e: np.ndarray
+                  ) -> tuple[np.ndarray | None, dict[str, np.ndarray]]:
+    """``ki z`` (N, 3) (None without integral action) and its info entries
+    (``z_phi, z_theta, z_psi`` [rad s], ``integrating`` = axes that grew this step); records
+    the angle errors of ``e`` (N, 6) as the integrand of the next interval."""
+    z = ctrl.integrators.get("z")
+    if z is None:
+        return None, {}
+    ctrl.integrand["z"] = e[:, :3]
+    return ki * z.z, {**z.info(), "integrating": z.grew.sum(axis=1).astype(float)}
 
 
 def drift_accel(model: LumpedParams, x: np.ndarray, omega: np.ndarray) -> np.ndarray:
@@ -61,7 +95,7 @@ def drift_accel(model: LumpedParams, x: np.ndarray, omega: np.ndarray) -> np.nda
     return seed_accel(model, x, omega) - seed_torques(model, omega) / inertia
 
 
-class FeedbackLinearizationController(TorqueController):
+class FeedbackLinearizationController(IntegratingTorqueController):
     """Computed-torque control on the seed's model with per-axis PD gains.
 
     ``info`` (each (N,)): ``v_phi, v_theta, v_psi`` (imposed accelerations) [rad/s^2] plus the
@@ -72,6 +106,7 @@ class FeedbackLinearizationController(TorqueController):
     defaults: ClassVar[Mapping[str, Any]] = {
         "kp_phi": 16.0, "kd_phi": 8.0, "kp_theta": 16.0, "kd_theta": 8.0,
         "kp_psi": 4.0, "kd_psi": 3.0,
+        "ki_phi": 16.0, "ki_theta": 16.0, "ki_psi": 1.0, **OUTER_OPTIONS,
     }
     #: The yaw derivative gain must stay below 1 / c = 2 d Omega_ss / Jp (module doc),
     #: so its range ends a few times above that bound.
@@ -86,6 +121,7 @@ class FeedbackLinearizationController(TorqueController):
         self.config = c = checked(self.name, self.defaults, self.config)
         self.kp = np.array([c[f"kp_{a}"] for a in AXES])
         self.kd = np.array([c[f"kd_{a}"] for a in AXES])
+        self.ki = outer_state(self, model)
 
     def torques(self, t: float, x: np.ndarray, omega: np.ndarray,
                 ref: np.ndarray | None = None) -> tuple[np.ndarray, dict[str, np.ndarray]]:
@@ -93,6 +129,9 @@ class FeedbackLinearizationController(TorqueController):
         ``v`` is the PD law on the tracking error ``x - ref`` (None: zero)."""
         e = tracking_error(x, ref)
         v = -self.kp * e[:, :3] - self.kd * e[:, 3:]
+        ki_z, info = integral_term(self, self.ki, e)
+        if ki_z is not None:
+            v = v - ki_z
         tau = self.inertia * (v - drift_accel(self.model, x, omega))
         return tau, {"v_phi": v[:, 0].copy(), "v_theta": v[:, 1].copy(),
-                     "v_psi": v[:, 2].copy()}
+                     "v_psi": v[:, 2].copy(), **info}

@@ -55,6 +55,7 @@ from quadrig_mj.errors import QuadrigError
 from ._config import checked
 from .allocation import Allocator, rowwise_matvec
 from .base import BatchCommand, Controller, batch_inputs, batch_ref, tracking_error
+from .integral import Integrator
 
 
 def lqr(A: np.ndarray, B: np.ndarray, Q: np.ndarray,
@@ -149,10 +150,18 @@ class LQRController(Controller):
         """Prepare ``n`` runs; with integral action, zero integrators ``z`` (n, 3) [rad s]."""
         super().reset(n)
         if getattr(self, "integral", False):
-            self.z = np.zeros((self.n, 3))
-            self.e_prev = np.zeros((self.n, 3))
-            self.hold = np.zeros(self.n, dtype=bool)
-            self.t_prev: float | None = None
+            self.integrator = Integrator(3)
+            self.integrator.reset(self.n)
+
+    @property
+    def z(self) -> np.ndarray:
+        """(N, 3) the angle-error integrals [rad s] (integral action only)."""
+        return self.integrator.z
+
+    @property
+    def t_prev(self) -> float | None:
+        """Time of the last step [s] (integral action only; None after reset)."""
+        return self.integrator.t_prev
 
     @property
     def gain(self) -> np.ndarray:
@@ -187,19 +196,18 @@ class LQRController(Controller):
         """LQI step (module doc): integrate, hold where the last command was cut, then
         ``u = -[K_x K_i] [e; z]``. ``info`` adds ``z_phi, z_theta, z_psi`` [rad s] and
         ``integrating`` (1 where the integrators grew this step, else 0)."""
+        e_aug, info = self._integrate(t, e)
+        return self._finish_integral(t, e, self._command(e_aug, self.K_aug, info))
+
+    def _integrate(self, t: float, e: np.ndarray) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """Advance the integrators to ``t``; returns ``[e; z]`` (N, 9) and their info."""
         if len(e) != self.n:
             raise ValueError(f"controller {self.name}: {len(e)} rows but reset({self.n})")
-        grew = np.zeros(self.n)
-        if self.t_prev is not None and t > self.t_prev:
-            grow = ~self.hold
-            with np.errstate(invalid="ignore", over="ignore"):
-                z = self.z + self.e_prev * (t - self.t_prev)
-            self.z = np.where(grow[:, None], z, self.z)
-            grew = grow.astype(float)
-        info = {"z_phi": self.z[:, 0].copy(), "z_theta": self.z[:, 1].copy(),
-                "z_psi": self.z[:, 2].copy(), "integrating": grew}
-        cmd = self._command(np.concatenate([e, self.z], axis=1), self.K_aug, info)
-        self.hold = np.asarray(cmd.saturated, dtype=bool).copy()
-        self.e_prev = e[:, :3].copy()
-        self.t_prev = float(t)
+        grew = self.integrator.advance(t)
+        info = {**self.integrator.info(), "integrating": grew[:, 0].astype(float)}
+        return np.concatenate([e, self.integrator.z], axis=1), info
+
+    def _finish_integral(self, t: float, e: np.ndarray, cmd: BatchCommand) -> BatchCommand:
+        """Record this step's angle errors; rows the limits cut are held next interval."""
+        self.integrator.record(t, e[:, :3], cmd.saturated)
         return cmd

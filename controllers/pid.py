@@ -21,8 +21,8 @@ the tilt torques (``tilt_scale == 1``), the yaw integral where it also kept the 
 authority than the tilt axes and the spin-up reaction of the rotors adds derivative action
 of its own (``docs/controllers.md``), so its default gains are lower.
 
-State: the integrals ``z`` (N, 3), the last error, time and hold flags; ``reset(n)`` clears
-them. Every operation is elementwise over the N rows, so a row's command does not depend on
+State: the integrals ``z`` (N, 3), the last error, time and hold flags (the shared
+:class:`~quadrig_controllers.integral.Integrator`); ``reset(n)`` clears them. Every operation is elementwise over the N rows, so a row's command does not depend on
 the others. ``info`` (each (N,)): ``z_phi, z_theta, z_psi`` [rad s] and ``integrating``
 (number of axes whose integral grew this step, 0-3), plus the allocation entries.
 """
@@ -37,13 +37,13 @@ import numpy as np
 from quadrig_mj.plant.analytic import LumpedParams
 
 from ._config import checked
-from .allocation import TorqueController
-from .base import BatchCommand, batch_inputs, batch_ref, tracking_error
+from .base import tracking_error
+from .integral import IntegratingTorqueController, Integrator
 
 AXES = ("phi", "theta", "psi")
 
 
-class PIDController(TorqueController):
+class PIDController(IntegratingTorqueController):
     """PID per angle with conditional-integration anti-windup (module doc for units)."""
 
     name = "pid"
@@ -67,45 +67,20 @@ class PIDController(TorqueController):
         self.ki = np.array([c[f"ki_{a}"] for a in AXES])
         self.kd = np.array([c[f"kd_{a}"] for a in AXES])
         self.integral_limit = c["integral_limit"]
+        self.integrators["z"] = Integrator(3, self.integral_limit)
         self.reset(1)
 
-    def reset(self, n: int = 1) -> None:
-        super().reset(n)
-        self.z = np.zeros((self.n, 3))
-        self.e_prev = np.zeros((self.n, 3))
-        self.hold = np.zeros((self.n, 3), dtype=bool)
-        self.grew = np.zeros(self.n)
-        self.t_prev: float | None = None
+    @property
+    def z(self) -> np.ndarray:
+        """(N, 3) the angle-error integrals [rad s]."""
+        return self.integrators["z"].z
 
     def torques(self, t: float, x: np.ndarray, omega: np.ndarray,
                 ref: np.ndarray | None = None) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         """PID torques (N, 3) [N m] on the tracking error ``x - ref`` from the current
         integrals (module doc)."""
         e = tracking_error(x, ref)
-        a = -(self.kp * e[:, :3] + self.ki * self.z + self.kd * e[:, 3:])
-        return self.inertia * a, {"z_phi": self.z[:, 0].copy(), "z_theta": self.z[:, 1].copy(),
-                                  "z_psi": self.z[:, 2].copy(), "integrating": self.grew.copy()}
-
-    def update(self, t: float, x: np.ndarray, omega: np.ndarray,
-               ref: np.ndarray | None = None) -> BatchCommand:
-        x, omega = batch_inputs(x, omega)
-        if len(x) != self.n:
-            raise ValueError(f"controller {self.name}: {len(x)} rows but reset({self.n})")
-        ref = batch_ref(ref, len(x))
-        e = tracking_error(x, ref)[:, :3]
-        if self.t_prev is not None and t > self.t_prev:
-            grow = ~self.hold
-            with np.errstate(invalid="ignore", over="ignore"):
-                z = np.clip(self.z + self.e_prev * (t - self.t_prev),
-                            -self.integral_limit, self.integral_limit)
-            self.z = np.where(grow, z, self.z)
-            self.grew = grow.sum(axis=1).astype(float)
-        else:
-            self.grew = np.zeros(self.n)
-        cmd = super().update(t, x, omega, ref)
-        tilt_cut = cmd.info["tilt_scale"] < 1.0
-        yaw_cut = tilt_cut | (cmd.info["yaw_clipped"] > 0)
-        self.hold = np.stack([tilt_cut, tilt_cut, yaw_cut], axis=1)
-        self.e_prev = e.copy()
-        self.t_prev = float(t)
-        return cmd
+        z = self.integrators["z"]
+        self.integrand["z"] = e[:, :3]
+        a = -(self.kp * e[:, :3] + self.ki * z.z + self.kd * e[:, 3:])
+        return self.inertia * a, {**z.info(), "integrating": z.grew.sum(axis=1).astype(float)}

@@ -42,26 +42,34 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from quadrig_mj.errors import QuadrigError
 from quadrig_mj.plant.analytic import LumpedParams
 
 from ._config import checked
-from .allocation import TorqueController
 from .base import tracking_error
-from .feedback_linearization import AXES, drift_accel
+from .feedback_linearization import AXES, OUTER_OPTIONS, drift_accel, integral_term, outer_state
+from .integral import IntegratingTorqueController, Integrator
+
+#: ``variant`` values: the switching term of the law (module doc).
+VARIANTS = ("sign", "boundary", "super-twisting")
 
 
-class SlidingModeController(TorqueController):
+class SlidingModeController(IntegratingTorqueController):
     """Sliding-mode attitude regulation, per-axis ``alpha`` [1/s] and ``K`` [N m].
 
     ``info`` (each (N,)): ``s1, s2, s3`` (sliding variables) [rad/s] plus the allocation entries of
-    :class:`~quadrig_controllers.allocation.TorqueController`.
+    :class:`~quadrig_controllers.allocation.TorqueController`; with integral action
+    ``z_phi, z_theta, z_psi`` [rad s] and ``integrating``; with super-twisting
+    ``w_phi, w_theta, w_psi`` [rad/s^2].
     """
 
     name = "sliding-mode"
     defaults: ClassVar[Mapping[str, Any]] = {
         "alpha_phi": 2.0, "alpha_theta": 2.0, "alpha_psi": 4.0,
         "k_phi": 0.05, "k_theta": 0.05, "k_psi": 0.003,
-        "boundary_layer": 0.0,
+        "boundary_layer": 0.0, "variant": "sign",
+        "sta_l_phi": 20.0, "sta_l_theta": 20.0, "sta_l_psi": 2.0,
+        "ki_phi": 1.0, "ki_theta": 1.0, "ki_psi": 1.0, **OUTER_OPTIONS,
     }
     #: alpha_psi must stay below 1 / c = 2 d Omega_ss / Jp (module doc), so its range ends a
     #: few times above that bound; K beyond the rig's torque authority only saturates.
@@ -75,10 +83,22 @@ class SlidingModeController(TorqueController):
     def __init__(self, model: LumpedParams, config: Mapping[str, Any] | None = None) -> None:
         super().__init__(model, config)
         self.config = c = checked(self.name, self.defaults, self.config,
-                                  zero_ok=("boundary_layer",))
+                                  zero_ok=("boundary_layer",), choices={"variant": VARIANTS})
         self.alpha = np.array([c[f"alpha_{a}"] for a in AXES])
         self.k = np.array([c[f"k_{a}"] for a in AXES])
         self.boundary_layer = c["boundary_layer"]
+        self.variant = c["variant"]
+        if self.variant == "boundary" and self.boundary_layer == 0:
+            raise QuadrigError(f"controller {self.name}: variant = 'boundary' needs "
+                               "boundary_layer > 0, got boundary_layer = 0")
+        if self.variant == "sign" and self.boundary_layer > 0:
+            self.variant = "boundary"  # the older spelling of the same law
+        #: Super-twisting gains k1 = 1.5 sqrt(L) [rad^1/2 s^-3/2], k2 = 1.1 L [rad/s^3].
+        sta_l = np.array([c[f"sta_l_{a}"] for a in AXES])
+        self.k1, self.k2 = 1.5 * np.sqrt(sta_l), 1.1 * sta_l
+        if self.variant == "super-twisting":
+            self.integrators["w"] = Integrator(3)
+        self.ki = outer_state(self, model)
 
     @property
     def eta(self) -> np.ndarray:
@@ -86,9 +106,12 @@ class SlidingModeController(TorqueController):
         return self.k / self.inertia
 
     def sliding_variables(self, x: np.ndarray) -> np.ndarray:
-        """s = e_dot + alpha e [rad/s]: (..., 3) for errors (or states) ``x`` (..., 6)."""
+        """s = e_dot + alpha e [rad/s] (plus ``ki z`` with integral action, ``z`` the current
+        integrals): (..., 3) for errors (or states) ``x`` (..., 6)."""
         x = np.asarray(x, dtype=float)
-        return x[..., 3:] + self.alpha * x[..., :3]
+        s = x[..., 3:] + self.alpha * x[..., :3]
+        z = self.integrators.get("z")
+        return s if z is None else s + self.ki * z.z
 
     def torques(self, t: float, x: np.ndarray, omega: np.ndarray,
                 ref: np.ndarray | None = None) -> tuple[np.ndarray, dict[str, np.ndarray]]:
@@ -96,10 +119,22 @@ class SlidingModeController(TorqueController):
         reference ``ref`` (N, 6) (None: zero) (module doc)."""
         e = tracking_error(x, ref)
         s = self.sliding_variables(e)
-        if self.boundary_layer > 0:
-            sw = np.clip(s / self.boundary_layer, -1.0, 1.0)
+        _, info = integral_term(self, self.ki, e)
+        if "z" in self.integrators:  # integral surface: its equivalent control cancels ki e
+            equivalent = -self.inertia * (drift_accel(self.model, x, omega) + self.alpha * e[:, 3:]
+                                          + self.ki * e[:, :3])
         else:
-            sw = np.sign(s)
-        tau = -self.inertia * (drift_accel(self.model, x, omega) + self.alpha * e[:, 3:]) \
-            - self.k * sw
-        return tau, {"s1": s[:, 0].copy(), "s2": s[:, 1].copy(), "s3": s[:, 2].copy()}
+            equivalent = -self.inertia * (drift_accel(self.model, x, omega) + self.alpha * e[:, 3:])
+        if self.variant == "super-twisting":
+            w = self.integrators["w"]
+            sign = np.sign(s)
+            self.integrand["w"] = -self.k2 * sign
+            tau = equivalent + self.inertia * (w.z - self.k1 * np.sqrt(np.abs(s)) * sign)
+            info.update(w.info(("w_phi", "w_theta", "w_psi")))
+        else:
+            if self.variant == "boundary":
+                sw = np.clip(s / self.boundary_layer, -1.0, 1.0)
+            else:
+                sw = np.sign(s)
+            tau = equivalent - self.k * sw
+        return tau, {"s1": s[:, 0].copy(), "s2": s[:, 1].copy(), "s3": s[:, 2].copy(), **info}

@@ -76,7 +76,7 @@ def test_defaults_and_tunable_ranges(name):
     cls = CLASSES[name]
     assert cls.defaults
     for k, v in cls.defaults.items():
-        assert isinstance(v, (bool, float)), (k, v)
+        assert isinstance(v, (bool, float, str)), (k, v)
     assert cls.tunable
     for k, (lo, hi, scale) in cls.tunable.items():
         default = cls.defaults[k]
@@ -90,7 +90,8 @@ def test_bad_config_raises_one_line_naming_the_value(name, model):
     with pytest.raises(QuadrigError, match="bogus_gain"):
         make(name, model, {"bogus_gain": 1.0})
     for key, default in CLASSES[name].defaults.items():
-        bad_values = ["yes", 1] if isinstance(default, bool) else [-1.0, math.nan, True, "2"]
+        bad_values = (["yes", 1] if isinstance(default, bool) else ["no-such-variant", 1]
+                      if isinstance(default, str) else [-1.0, math.nan, True, "2"])
         for bad in bad_values:
             with pytest.raises(QuadrigError, match=key) as e:
                 make(name, model, {key: bad})

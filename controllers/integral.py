@@ -1,0 +1,170 @@
+r"""Integral action, written once: the integrator every controller with an ``integral`` option
+uses, and its anti-windup.
+
+:class:`Integrator` holds ``z`` (N, k) -- for the angle errors ``z = int (q - q_ref) dt``
+[rad s], k = 3 -- and integrates *from the previous sample*: a call ``advance(t)`` adds
+``u_prev (t - t_prev)`` (forward Euler), where ``u_prev`` is the input recorded at the
+previous step (``record``). The first step after ``reset(n)`` has no interval before it
+and adds nothing; a repeated or earlier ``t`` adds nothing either.
+
+Anti-windup by conditional integration (clamping): ``record`` also takes the hold flags of
+the step just taken -- (N,) per run or (N, k) per axis, True where the rotor limits cut that
+step's command -- and the interval that follows adds nothing on the held entries (their
+``z`` keeps its value). An optional ``limit`` [units of z] also clips every ``|z_i|``.
+Everything is elementwise over the N rows, so a row's integral never depends on the others.
+
+:func:`torque_hold` gives the per-axis hold of a torque controller from the allocator's
+report (tilt integrals held where the tilt torques were scaled, the yaw integral also where
+the yaw torque was clipped); LQR-type controllers, which clip rotor speeds directly, hold a
+whole row (``BatchCommand.saturated``).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+
+from quadrig_mj.plant.analytic import LumpedParams
+
+from .allocation import TorqueController
+from .base import BatchCommand, batch_inputs
+from .spinup import SpinUpFeedforward
+
+__all__ = ["IntegratingTorqueController", "Integrator", "torque_hold"]
+
+
+class Integrator:
+    """Forward-Euler integrals with conditional-integration anti-windup (module doc).
+
+    Parameters
+    ----------
+    width:
+        Number of integrated signals per run (3: the angle errors).
+    limit:
+        Bound on each ``|z_i|`` (``inf``: none).
+
+    Attributes
+    ----------
+    z:
+        (N, width) the integrals.
+    grew:
+        (N, width) bool: which entries the last :meth:`advance` added to.
+    t_prev:
+        Time of the last :meth:`record` [s] (None before the first).
+    """
+
+    def __init__(self, width: int = 3, limit: float = math.inf) -> None:
+        self.width = int(width)
+        self.limit = float(limit)
+        self.reset(1)
+
+    def reset(self, n: int) -> None:
+        """``n`` runs, every integral zero, nothing recorded yet."""
+        self.z = np.zeros((n, self.width))
+        self.u_prev = np.zeros((n, self.width))
+        self.hold = np.zeros((n, self.width), dtype=bool)
+        self.grew = np.zeros((n, self.width), dtype=bool)
+        self.t_prev: float | None = None
+
+    @property
+    def n(self) -> int:
+        return len(self.z)
+
+    def interval(self, t: float) -> float | None:
+        """``t - t_prev`` [s] (None before the first record)."""
+        return None if self.t_prev is None else t - self.t_prev
+
+    def advance(self, t: float) -> np.ndarray:
+        """Add ``u_prev (t - t_prev)`` to the entries not held; returns :attr:`grew`."""
+        dt = self.interval(t)
+        if dt is None or not dt > 0:
+            self.grew = np.zeros((self.n, self.width), dtype=bool)
+            return self.grew
+        grow = ~self.hold
+        with np.errstate(invalid="ignore", over="ignore"):
+            z = self.z + self.u_prev * dt
+            if math.isfinite(self.limit):
+                z = np.clip(z, -self.limit, self.limit)
+        self.z = np.where(grow, z, self.z)
+        self.grew = grow
+        return grow
+
+    def record(self, t: float, u: np.ndarray, hold: np.ndarray) -> None:
+        """This step's input ``u`` (N, width) and hold flags ((N,) or (N, width) bool),
+        used by the next :meth:`advance`."""
+        hold = np.asarray(hold, dtype=bool)
+        self.hold = np.broadcast_to(hold[:, None] if hold.ndim == 1 else hold,
+                                    (self.n, self.width)).copy()
+        self.u_prev = np.array(u, dtype=float)
+        self.t_prev = float(t)
+
+    def info(self, names: tuple[str, ...] = ("z_phi", "z_theta", "z_psi")
+             ) -> dict[str, np.ndarray]:
+        """``{name_i: z[:, i]}`` copies, for a command's ``info``."""
+        return {k: self.z[:, i].copy() for i, k in enumerate(names)}
+
+
+def torque_hold(info: Mapping[str, np.ndarray]) -> np.ndarray:
+    """(N, 3) hold flags from a torque controller's allocation ``info``: tilt entries where
+    ``tilt_scale < 1``, the yaw entry also where ``yaw_clipped``."""
+    tilt_cut = info["tilt_scale"] < 1.0
+    yaw_cut = tilt_cut | (info["yaw_clipped"] > 0)
+    return np.stack([tilt_cut, tilt_cut, yaw_cut], axis=1)
+
+
+class IntegratingTorqueController(TorqueController):
+    """A :class:`~quadrig_controllers.allocation.TorqueController` with state: integrators of
+    the shared kind and, optionally, the yaw spin-up feed-forward.
+
+    Subclasses put their integrators in :attr:`integrators` (name -> :class:`Integrator`)
+    and, in :meth:`torques`, the input of each for the interval that follows in
+    ``self.integrand[name]`` (N, width); set :attr:`spinup` to a
+    :class:`~quadrig_controllers.spinup.SpinUpFeedforward` for the yaw feed-forward. Each
+    :meth:`update` advances every integrator to ``t`` (before :meth:`torques` reads them),
+    then records its integrand with the per-axis hold of :func:`torque_hold`. Without
+    integrators or feed-forward it is a plain ``TorqueController``.
+    """
+
+    def __init__(self, model: LumpedParams, config: Mapping[str, Any] | None = None) -> None:
+        super().__init__(model, config)
+        self.integrators: dict[str, Integrator] = {}
+        self.integrand: dict[str, np.ndarray] = {}
+        self.spinup: SpinUpFeedforward | None = None
+
+    @property
+    def stateful(self) -> bool:
+        return bool(self.integrators) or self.spinup is not None
+
+    def reset(self, n: int = 1) -> None:
+        """Prepare ``n`` runs: integrators zero, no previous command."""
+        super().reset(n)
+        for integrator in getattr(self, "integrators", {}).values():
+            integrator.reset(self.n)
+        if getattr(self, "spinup", None) is not None:
+            self.spinup.reset(self.n)
+
+    def adjust_torques(self, t: float, tau: np.ndarray, omega: np.ndarray) -> np.ndarray:
+        """The yaw feed-forward of :mod:`~quadrig_controllers.spinup` when it is on."""
+        return tau if self.spinup is None else self.spinup(t, tau, omega)
+
+    def update(self, t: float, x: np.ndarray, omega: np.ndarray,
+               ref: np.ndarray | None = None) -> BatchCommand:
+        """One step (see :class:`~quadrig_controllers.allocation.TorqueController`); N must
+        be the ``n`` of the last :meth:`reset` when the controller has state."""
+        if not self.stateful:
+            return super().update(t, x, omega, ref)
+        x, omega = batch_inputs(x, omega)
+        if len(x) != self.n:
+            raise ValueError(f"controller {self.name}: {len(x)} rows but reset({self.n})")
+        for integrator in self.integrators.values():
+            integrator.advance(t)
+        cmd = super().update(t, x, omega, ref)
+        hold = torque_hold(cmd.info)
+        for name, integrator in self.integrators.items():
+            integrator.record(t, self.integrand[name], hold)
+        if self.spinup is not None:
+            self.spinup.record(t, cmd.omega)
+        return cmd
