@@ -107,6 +107,15 @@ class Allocator:
         self.l = p.l
         self.d_over_b = p.d / p.b
 
+    def s13_interval(self, d13: np.ndarray, d24: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(lo, hi)``: the pair sums ``S13 = F1 + F3`` that keep all four thrusts inside
+        their limits for the differences ``d13 = F3 - F1``, ``d24 = F4 - F2`` [N] (empty
+        where lo > hi) and the total thrust ``m g``."""
+        a, c = np.abs(d13), np.abs(d24)
+        T, fmin, fmax = self.total_thrust, self.f_min, self.f_max
+        return (np.maximum(2 * fmin + a, T - 2 * fmax + c),
+                np.minimum(2 * fmax - a, T - 2 * fmin - c))
+
     def thrusts(self, torque: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Thrusts [N] for ``torque`` (..., 3) = (tau_x, tau_y, tau_z) [N m], with the policy.
 
@@ -125,9 +134,8 @@ class Allocator:
         with np.errstate(divide="ignore", invalid="ignore"):
             lam = np.minimum(1.0, np.minimum((fmax - fmin) / a, (fmax - fmin) / c))
             lam = np.minimum(lam, np.minimum((T - 4 * fmin) / (a + c), (4 * fmax - T) / (a + c)))
-        d13, d24, a, c = lam * d13, lam * d24, lam * a, lam * c
-        lo = np.maximum(2 * fmin + a, T - 2 * fmax + c)
-        hi = np.minimum(2 * fmax - a, T - 2 * fmin - c)
+        d13, d24 = lam * d13, lam * d24
+        lo, hi = self.s13_interval(d13, d24)
         s13_wish = 0.5 * (T + tz / self.d_over_b)  # S13 - S24 = tau_z b / d
         s13 = np.minimum(np.maximum(s13_wish, lo), hi)
         s24 = T - s13

@@ -56,7 +56,7 @@ AXES = ("phi", "theta", "psi")
 #: feedback linearization, [1/s^2] for sliding mode), ``integral_limit`` [rad s] (bound on
 #: each ``|z_i|``) and ``spinup_feedforward`` (the yaw feed-forward of
 #: :mod:`~quadrig_controllers.spinup`).
-OUTER_OPTIONS: Mapping[str, Any] = {"integral": False, "integral_limit": 0.5,
+OUTER_OPTIONS: Mapping[str, Any] = {"integral": False, "integral_limit": 2.0,
                                     "spinup_feedforward": False}
 
 

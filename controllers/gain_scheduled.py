@@ -55,7 +55,7 @@ from quadrig_mj.plant.analytic import LumpedParams, seed_linearization
 from quadrig_mj.errors import QuadrigError
 
 from .base import BatchCommand, batch_inputs, batch_ref, tracking_error
-from .lqr import INTEGRAL_DEFAULTS, LQRController, row_norm, row_sum_squares
+from .lqr import LQRController, lqi_model, row_norm, row_sum_squares
 
 #: ``info['fallback']`` codes.
 NO_FALLBACK, CARE_FALLBACK, KEPT_PREVIOUS = 0, 1, 2
@@ -225,7 +225,7 @@ class GainScheduledController(LQRController):
 
     name = "gain-scheduled"
     defaults: ClassVar[Mapping[str, Any]] = {
-        **{k: v for k, v in LQRController.defaults.items() if k not in INTEGRAL_DEFAULTS},
+        **LQRController.defaults,
         "riccati_tol": 1.0e-8, "newton_max_iter": 10.0, "force_full_solve": False,
     }
     integer_keys: ClassVar[tuple[str, ...]] = ("newton_max_iter",)
@@ -235,7 +235,10 @@ class GainScheduledController(LQRController):
         super().__init__(model, config)
         c = self.config
         self.r = c["r"]
-        self.q_norm = float(np.linalg.norm(self.Q))
+        #: The weights of the Riccati equation solved each step: ``Q`` (6x6), or with
+        #: integral action ``Q_a`` (9x9) of the augmented linearization.
+        self.Q_solve = self.Q_aug if self.integral else self.Q
+        self.q_norm = float(np.linalg.norm(self.Q_solve))
         self.tol = c["riccati_tol"] * self.q_norm
         self.max_iter = int(c["newton_max_iter"])
         self.force_full = c["force_full_solve"]
@@ -243,29 +246,37 @@ class GainScheduledController(LQRController):
         self.reset()
 
     def reset(self, n: int = 1) -> None:
-        """Prepare ``n`` runs, each starting from the hover solution ``P_hover``, ``K_hover``."""
+        """Prepare ``n`` runs, each starting from the hover solution ``P_hover``, ``K_hover``
+        (with integral action ``P_aug``, ``K_aug``; integrators zero)."""
         super().reset(n)
-        #: (n, 6, 6) Riccati solution of each run's last step.
-        self.P = np.tile(self.P_hover, (self.n, 1, 1))
-        #: (n, 4, 6) gain of each run's last step [rad/s per state unit].
-        self.K = np.tile(self.K_hover, (self.n, 1, 1))
+        #: (n, 6, 6) Riccati solution of each run's last step ((n, 9, 9) with integral action).
+        self.P = np.tile(self.P_aug if self.integral else self.P_hover, (self.n, 1, 1))
+        #: (n, 4, 6) gain of each run's last step [rad/s per state unit] ((n, 4, 9)).
+        self.K = np.tile(self.gain_hover, (self.n, 1, 1))
         #: (n,) fallbacks since reset, per run.
         self.fallbacks = np.zeros(self.n, dtype=int)
 
     @property
     def gain(self) -> np.ndarray:
-        """The gains K (N, 4, 6) used by the last step [rad/s per state unit]."""
+        """The gains K (N, 4, 6) used by the last step [rad/s per state unit] ((N, 4, 9)
+        ``[K_x K_i]`` with integral action)."""
         return self.K
+
+    @property
+    def gain_hover(self) -> np.ndarray:
+        """LQR's gain at hover (4x6, or the LQI gain 4x9 with integral action)."""
+        return LQRController.gain.fget(self)
 
     def _newton(self, A: np.ndarray, B: np.ndarray, P_prev: np.ndarray
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Warm-started Newton-Kleinman on stacked rows (A (N,6,6), B (N,6,4), P_prev).
+        """Warm-started Newton-Kleinman on stacked rows (A (N,n,n), B (N,n,4), P_prev (N,n,n);
+        n = 6, or 9 with integral action).
 
         Returns ``(ok, P, K, iterations, res)``: ``ok`` (N,) True where it converged; P, K
         are meaningful there only; iterations (N,) int; res (N,) the residual bound.
         """
         n = len(A)
-        r, Q = self.r, self.Q
+        r, Q = self.r, self.Q_solve
         Bt_r = B.transpose(0, 2, 1) * (1.0 / r)
         K = Bt_r @ P_prev
         P = np.full_like(P_prev, np.nan)
@@ -302,13 +313,13 @@ class GainScheduledController(LQRController):
     def _full_solve(self, A: np.ndarray, B: np.ndarray) -> tuple[np.ndarray | None, float]:
         """One row's CARE by ``scipy.linalg.solve_continuous_are``; ``(P or None, ||Ric||_F)``."""
         try:
-            P = scipy.linalg.solve_continuous_are(A, B, self.Q, self.R)
+            P = scipy.linalg.solve_continuous_are(A, B, self.Q_solve, self.R)
         except (np.linalg.LinAlgError, ValueError):
             return None, math.inf
         if not np.all(np.isfinite(P)):
             return None, math.inf
         PB = P @ B
-        ric = A.T @ P + P @ A - PB @ PB.T / self.r + self.Q
+        ric = A.T @ P + P @ A - PB @ PB.T / self.r + self.Q_solve
         return P, float(np.linalg.norm(ric))
 
     def update(self, t: float, x: np.ndarray, omega: np.ndarray,
@@ -329,6 +340,8 @@ class GainScheduledController(LQRController):
                              f"(call reset({n}) first)")
         with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
             A, B = self.linearize(x, omega)
+            if self.integral:
+                A, B, _ = lqi_model(A, B)
             if self.force_full:
                 ok = np.zeros(n, dtype=bool)
                 P, K = np.full_like(self.P, np.nan), np.full_like(self.K, np.nan)
@@ -348,4 +361,8 @@ class GainScheduledController(LQRController):
                 "riccati_iterations": iters.astype(float),
                 "riccati_residual": res / self.q_norm,
                 "fallback": fallback.astype(float), "fallbacks": self.fallbacks.astype(float)}
-        return self._command(tracking_error(x, ref), K, info)
+        e = tracking_error(x, ref)
+        if not self.integral:
+            return self._command(e, K, info)
+        e_aug, z_info = self._integrate(t, e)
+        return self._finish_integral(t, e, self._command(e_aug, K, {**info, **z_info}))

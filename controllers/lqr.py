@@ -99,11 +99,15 @@ INTEGRAL_DEFAULTS: Mapping[str, Any] = {"integral": False, "q_integral": 1.0e4}
 def lqi_model(A: np.ndarray, B: np.ndarray, n_int: int = 3
               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``A_a, B_a, C``: ``(A, B)`` augmented with the integrals of the first ``n_int`` states
-    (``z_dot = C x``, ``C = [I 0]``), the integrals last (module doc)."""
-    n, m = B.shape
+    (``z_dot = C x``, ``C = [I 0]``), the integrals last (module doc). ``A`` (..., n, n) and
+    ``B`` (..., n, m) may be stacks (one augmentation per item, entries copied)."""
+    n, m = B.shape[-2:]
     C = np.eye(n_int, n)
-    A_a = np.block([[A, np.zeros((n, n_int))], [C, np.zeros((n_int, n_int))]])
-    B_a = np.vstack([B, np.zeros((n_int, m))])
+    A_a = np.zeros(A.shape[:-2] + (n + n_int, n + n_int))
+    A_a[..., :n, :n] = A
+    A_a[..., n:, :n] = C
+    B_a = np.zeros(B.shape[:-2] + (n + n_int, m))
+    B_a[..., :n, :] = B
     return A_a, B_a, C
 
 

@@ -45,6 +45,8 @@ import numpy as np
 
 from quadrig_mj.plant.analytic import LumpedParams, net_rotor_speed
 
+from .allocation import Allocator
+
 __all__ = ["SpinUpFeedforward", "reaction_time"]
 
 
@@ -60,33 +62,69 @@ class SpinUpFeedforward:
     Parameters
     ----------
     model:
-        The controllers' model (``Jp``, ``d``, ``Omega_ss``).
-    allocate:
+        The controllers' model (``Jp``, ``d``, ``b``, ``Omega_ss``).
+    allocator:
         The controller's :class:`~quadrig_controllers.allocation.Allocator`.
     """
 
-    def __init__(self, model: LumpedParams, allocate) -> None:
-        self.Jp = model.Jp
+    #: Safeguarded Newton steps on the pair sum (a fixed number: rows stay independent).
+    iterations = 8
+
+    def __init__(self, model: LumpedParams, allocator: Allocator) -> None:
+        self.Jp, self.b, self.d_over_b = model.Jp, model.b, model.d / model.b
         self.c = reaction_time(model)
-        self.allocate = allocate
+        self.allocator = allocator
         self.reset(1)
 
     def reset(self, n: int) -> None:
-        """Forget the last command of ``n`` runs."""
+        """Forget the last command (of every run)."""
         self.omega_r_prev: np.ndarray | None = None
         self.t_prev: float | None = None
+
+    def _net_speed(self, s13: np.ndarray, d13: np.ndarray, d24: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray]:
+        """``Omega_r`` [rad/s] and ``d Omega_r / d S13`` for the pair sum ``S13`` [N]."""
+        s24 = self.allocator.total_thrust - s13
+        f = np.stack([0.5 * (s13 - d13), 0.5 * (s24 - d24), 0.5 * (s13 + d13),
+                      0.5 * (s24 + d24)], axis=-1)
+        w = np.sqrt(np.maximum(f, 0.0) / self.b)
+        spin = np.array([-1.0, 1.0, -1.0, 1.0])
+        # dOmega_i/dF_i = 1 / (2 b Omega_i); F1, F3 grow with S13 by 1/2, F2, F4 shrink
+        dw = 0.25 / (self.b * w)
+        return (w * spin).sum(axis=-1), -(dw.sum(axis=-1))
 
     def __call__(self, t: float, tau: np.ndarray, omega: np.ndarray) -> np.ndarray:
         """Torques (N, 3) [N m]: ``tau`` (N, 3) with its yaw entry replaced (module doc);
         ``omega`` (N, 4) the measured rotor speeds [rad/s] (used on the first step only)."""
         T = 0.0 if self.t_prev is None else max(t - self.t_prev, 0.0)
         prev = net_rotor_speed(omega) if self.omega_r_prev is None else self.omega_r_prev
-        first = self.allocate(tau)
-        wr0 = net_rotor_speed(first.omega)
-        tau_z = (T * tau[:, 2] + self.c * first.torque[:, 2] + self.Jp * (wr0 - prev)) \
-            / (self.c + T)
+        alloc = self.allocator
+        _, lam, _ = alloc.thrusts(tau)
+        d13, d24 = lam * tau[:, 1] / alloc.l, lam * tau[:, 0] / alloc.l
+        lo, hi = alloc.s13_interval(d13, d24)
+        total, wish = alloc.total_thrust, tau[:, 2]
+
+        def g(s13):  # the interval's yaw impulse minus the wished one [N m s], and d/dS13
+            wr, dwr = self._net_speed(s13, d13, d24)
+            tau_z = self.d_over_b * (2.0 * s13 - total)
+            return (-self.Jp * (wr - prev) + T * (tau_z - wish),
+                    -self.Jp * dwr + 2.0 * T * self.d_over_b)
+
+        g_lo, g_hi = g(lo)[0], g(hi)[0]
+        a, b = lo.copy(), hi.copy()
+        # start: the first-order solution (module doc) as a pair sum, inside the interval
+        first = alloc(tau)
+        tau_z = (T * wish + self.c * first.torque[:, 2]
+                 + self.Jp * (net_rotor_speed(first.omega) - prev)) / (self.c + T)
+        s13 = np.clip(0.5 * (total + tau_z / self.d_over_b), lo, hi)
+        for _ in range(self.iterations):
+            gs, dg = g(s13)
+            a, b = np.where(gs < 0, s13, a), np.where(gs > 0, s13, b)
+            step = s13 - gs / dg
+            s13 = np.where((step > a) & (step < b), step, 0.5 * (a + b))
+        s13 = np.where(g_lo >= 0, lo, np.where(g_hi <= 0, hi, s13))
         out = np.array(tau, dtype=float)
-        out[:, 2] = tau_z
+        out[:, 2] = self.d_over_b * (2.0 * s13 - total)
         return out
 
     def record(self, t: float, omega_cmd: np.ndarray) -> None:
