@@ -121,7 +121,7 @@ class SpinUpFeedforward:
             gs, dg = g(s13)
             a, b = np.where(gs < 0, s13, a), np.where(gs > 0, s13, b)
             step = s13 - gs / dg
-            s13 = np.where((step > a) & (step < b), step, 0.5 * (a + b))
+            s13 = np.where((step >= a) & (step <= b), step, 0.5 * (a + b))
         s13 = np.where(g_lo >= 0, lo, np.where(g_hi <= 0, hi, s13))
         out = np.array(tau, dtype=float)
         out[:, 2] = self.d_over_b * (2.0 * s13 - total)

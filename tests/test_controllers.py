@@ -457,7 +457,12 @@ BATCH_CONFIGS = [("lqr", {}), ("gain-scheduled", {}), ("gain-scheduled", {"newto
                  ("gain-scheduled", {"force_full_solve": True}),
                  ("feedback-linearization", {}), ("sliding-mode", {}),
                  ("sliding-mode", {"boundary_layer": 0.05}), ("pid", {}),
-                 ("pid", {"kp_phi": 1e4, "ki_phi": 1e4})]
+                 ("pid", {"kp_phi": 1e4, "ki_phi": 1e4}),
+                 # issue 10: integral states, the yaw feed-forward, super-twisting
+                 ("lqr", {"integral": True}), ("gain-scheduled", {"integral": True}),
+                 ("feedback-linearization", {"integral": True, "spinup_feedforward": True}),
+                 ("sliding-mode", {"variant": "super-twisting", "integral": True,
+                                   "spinup_feedforward": True})]
 
 
 def assert_rows_equal(batch: BatchCommand, i: int, single: BatchCommand) -> None:
