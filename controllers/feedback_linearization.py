@@ -33,6 +33,19 @@ kick ``psi_dot`` by ``-c kd_psi`` times its last change, ``c = Jp / (2 d Omega_s
 as here, that loop oscillates at the control rate once ``c kd_psi > 1`` (``kd_psi`` > 5.6
 1/s here; MuJoCo: 5.3 settles, 5.9 oscillates); a motor lag smooths it. The default
 ``kd_psi`` keeps ``c kd_psi`` near 0.5.
+
+Options (all off by default: the seed's law):
+
+- ``integral = true``: ``v = -kp e - kd e_dot - ki z`` with ``z = int e dt`` [rad s] and
+  ``ki_phi, ki_theta, ki_psi`` [1/s^3]; per axis ``e^(3) + kd e'' + kp e' + ki e = 0`` on
+  the model (Hurwitz iff ``kd kp > ki``). The integrator and its anti-windup (held per axis
+  while the allocation cuts that axis, ``|z_i| <= integral_limit``) are
+  :class:`~quadrig_controllers.integral.Integrator`'s.
+- ``spinup_feedforward = true``: the yaw torque is replaced by the one whose reaction plus
+  drag give the interval the yaw impulse the law wants
+  (:mod:`~quadrig_controllers.spinup`); the per-step bound ``c kd_psi < 1`` then becomes the
+  sampled double integrator's ``kd_psi < 2 / T``, and the reaction's damping ``c kp_psi`` is
+  gone (gains tuned without it must be retuned; ``docs/controllers.md``).
 """
 
 from __future__ import annotations
@@ -115,6 +128,22 @@ class FeedbackLinearizationController(IntegratingTorqueController):
         "kp_theta": (1.0e-1, 1.0e5, "log"), "kd_theta": (1.0e-1, 1.0e3, "log"),
         "kp_psi": (1.0e-2, 1.0e5, "log"), "kd_psi": (1.0e-4, 3.0e1, "log"),
     }
+    #: What a robust tuner searches with :attr:`robust_options` on (8 keys; ``ki_psi`` is
+    #: fixed there). The feed-forward lifts the kick bound on ``kd_psi`` (the sampled
+    #: bound is 2 / T, 2000 1/s at 1 ms); the integral needs ``kd kp > ki`` per axis.
+    #: Checked by hand: kp 100, kd 20, ki 200 (tilt), kp_psi 100, kd_psi 30 stay ok and
+    #: within 0.01 rad on nominal, realistic, torque_step and rotor_loss.
+    robust_tunable: ClassVar[dict[str, tuple[float, float, str]]] = {
+        "kp_phi": (1.0e0, 1.0e4, "log"), "kd_phi": (3.0e-1, 3.0e2, "log"),
+        "ki_phi": (1.0e-1, 1.0e4, "log"),
+        "kp_theta": (1.0e0, 1.0e4, "log"), "kd_theta": (3.0e-1, 3.0e2, "log"),
+        "ki_theta": (1.0e-1, 1.0e4, "log"),
+        "kp_psi": (1.0e0, 1.0e4, "log"), "kd_psi": (3.0e-1, 1.0e3, "log"),
+    }
+    #: Fixed options of the robust search: integral action (yaw integral gain fixed at
+    #: 20 1/s^3) and the spin-up feed-forward.
+    robust_options: ClassVar[dict[str, Any]] = {"integral": True, "spinup_feedforward": True,
+                                                "ki_psi": 20.0}
 
     def __init__(self, model: LumpedParams, config: Mapping[str, Any] | None = None) -> None:
         super().__init__(model, config)

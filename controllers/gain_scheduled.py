@@ -39,6 +39,13 @@ stacked Cholesky factorization (re-done row by row only when some row fails, to 
 Rows whose Newton iteration has converged stop; only the unconverged ones continue, and
 the CARE fallback runs only for the rows that need it. ``fallback`` and ``fallbacks`` are
 per run.
+
+Integral action (``integral = true``, as :class:`~quadrig_controllers.lqr.LQRController`):
+each step's linearization is augmented with the angle-error integrals
+(:func:`~quadrig_controllers.lqr.lqi_model`, 9 states) and its CARE with
+``Q_a = diag(Q, q_integral I_3)`` is solved the same way (the Lyapunov systems then have
+9 * 10 / 2 = 45 unknowns; warm start from LQR's ``P_aug``, so at hover the gain is LQR's LQI
+gain); ``u = -K(t) [e; z]``, with LQR's integrator and anti-windup.
 """
 
 from __future__ import annotations
@@ -230,6 +237,9 @@ class GainScheduledController(LQRController):
     }
     integer_keys: ClassVar[tuple[str, ...]] = ("newton_max_iter",)
     tunable: ClassVar[dict[str, tuple[float, float, str]]] = dict(LQRController.tunable)
+    robust_tunable: ClassVar[dict[str, tuple[float, float, str]]] = dict(
+        LQRController.robust_tunable)
+    robust_options: ClassVar[dict[str, Any]] = dict(LQRController.robust_options)
 
     def __init__(self, model: LumpedParams, config: Mapping[str, Any] | None = None) -> None:
         super().__init__(model, config)

@@ -30,7 +30,7 @@ augmented with the integrals of the three angle errors, ``z = int (q - q_ref) dt
 
 the CARE of ``(A_a, B_a, Q_a, R)`` is solved once and ``u = -K_x e - K_i z`` with
 ``[K_x K_i] = R^-1 B_a^T P_a`` (python-control's ``lqr(..., integral_action=C)`` gives the
-same gain; ``tests/test_controllers.py``). A constant disturbance torque or rotor loss then
+same gain; ``tests/test_lqi.py``). A constant disturbance torque or rotor loss then
 leaves no steady offset. The integrators are state: ``z`` (N, 3), reset to zero by
 ``reset(n)``. Each step adds ``e_prev (t - t_prev)`` (the angle error of the previous step
 over the interval since, forward Euler), except on rows whose previous command the rotor
@@ -129,6 +129,15 @@ class LQRController(Controller):
         "q_angle": (1.0e0, 1.0e8, "log"), "q_yaw": (1.0e0, 1.0e8, "log"),
         "q_rate": (1.0e-2, 1.0e6, "log"), "q_yaw_rate": (1.0e-2, 1.0e6, "log"),
     }
+    #: What a robust tuner searches (with :attr:`robust_options` on): the ITSE ranges and
+    #: the integral weight (LQI stabilizes the linear model for any positive weights; checked
+    #: by hand: the tuned weights with q_integral = 1e6 stay ok and within 0.01 rad on
+    #: nominal, realistic, torque_step and rotor_loss).
+    robust_tunable: ClassVar[dict[str, tuple[float, float, str]]] = {
+        **tunable, "q_integral": (1.0e0, 1.0e9, "log"),
+    }
+    #: Fixed options of the robust search: integral action.
+    robust_options: ClassVar[dict[str, Any]] = {"integral": True}
 
     def __init__(self, model: LumpedParams, config: Mapping[str, Any] | None = None) -> None:
         super().__init__(model, config)

@@ -58,6 +58,12 @@ class PIDController(IntegratingTorqueController):
         **{f"ki_{a}": (1.0e-1, 1.0e5, "log") for a in AXES},
         **{f"kd_{a}": (1.0e-1, 1.0e3, "log") for a in AXES},
     }
+    #: What a robust tuner searches: the ITSE ranges without ``ki_psi`` (8 keys; the
+    #: defaults, inside them, stay ok and within 0.01 rad on nominal, realistic,
+    #: torque_step and rotor_loss). PID always integrates: no options to turn on.
+    robust_tunable: ClassVar[dict[str, tuple[float, float, str]]] = {
+        k: v for k, v in tunable.items() if k != "ki_psi"}
+    robust_options: ClassVar[dict[str, Any]] = {}
 
     def __init__(self, model: LumpedParams, config: Mapping[str, Any] | None = None) -> None:
         super().__init__(model, config)

@@ -33,6 +33,23 @@ which takes a net-rotor-speed change whose reaction kicks ``psi_dot`` by
 lock into a period-2 cycle with ``psi`` parked anywhere in ``|psi| < c K_psi / (Iz alpha_psi)``,
 so the default yaw gains keep that band under 0.01 rad (``K_psi`` small, ``alpha_psi`` = 4).
 The price is a slow reaching phase for large yaw errors (``eta_psi`` ~ 0.2 rad/s^2).
+
+Options (all off by default: the seed's law; derivations in ``docs/controllers.md``):
+
+- ``variant``: ``"sign"`` (the seed's), ``"boundary"`` (needs ``boundary_layer > 0``; a
+  positive ``boundary_layer`` with ``"sign"`` is the older spelling of it) or
+  ``"super-twisting"``: ``tau = equivalent + I (-k1 |s|^(1/2) sign(s) + w)``,
+  ``w_dot = -k2 sign(s)`` per axis, ``k1 = 1.5 sqrt(L)``, ``k2 = 1.1 L`` with
+  ``L = sta_l_*`` [rad/s^3] the assumed bound on the disturbance acceleration's rate;
+  ``w`` [rad/s^2] is per-run state (an :class:`~quadrig_controllers.integral.Integrator`,
+  held while the rotors are at their limits, zeroed by ``reset(n)``).
+- ``integral = true``: the integral surface ``s = e_dot + alpha e + ki z``
+  (``z = int e dt`` [rad s], ``ki_*`` [1/s^2]); the equivalent control then also cancels
+  ``ki e``, and on ``s = 0`` ``z'' + alpha z' + ki z = 0``. Removes the offset a boundary
+  layer leaves under a constant disturbance. Same integrator and anti-windup as every
+  controller, ``|z_i| <= integral_limit``.
+- ``spinup_feedforward = true``: the yaw feed-forward of :mod:`~quadrig_controllers.spinup`
+  (lifts the ``c alpha_psi < 1`` bound and the flip kicks; super-twisting needs it on yaw).
 """
 
 from __future__ import annotations
@@ -79,6 +96,21 @@ class SlidingModeController(IntegratingTorqueController):
         "k_phi": (1.0e-4, 1.0e1, "log"), "k_theta": (1.0e-4, 1.0e1, "log"),
         "k_psi": (1.0e-5, 1.0e0, "log"),
     }
+    #: What a robust tuner searches with :attr:`robust_options` on: the surfaces' alpha
+    #: (the feed-forward lifts the kick bound on alpha_psi) and the super-twisting bounds
+    #: L. Checked by hand: the tuned alpha (11.25, 11.25, 4) with the default L stay ok
+    #: and within 0.01 rad on nominal, realistic and torque_step (0.013 rad on rotor_loss).
+    robust_tunable: ClassVar[dict[str, tuple[float, float, str]]] = {
+        "alpha_phi": (1.0e-1, 1.0e2, "log"), "alpha_theta": (1.0e-1, 1.0e2, "log"),
+        "alpha_psi": (1.0e-1, 1.0e2, "log"),
+        "sta_l_phi": (1.0e-1, 1.0e4, "log"), "sta_l_theta": (1.0e-1, 1.0e4, "log"),
+        "sta_l_psi": (1.0e-2, 1.0e3, "log"),
+    }
+    #: Fixed options of the robust search: super-twisting (its integral state w rejects a
+    #: constant disturbance already, so the integral surface stays off) with the yaw
+    #: feed-forward, without which super-twisting's yaw chatters (docs/controllers.md).
+    robust_options: ClassVar[dict[str, Any]] = {"variant": "super-twisting",
+                                                "spinup_feedforward": True}
 
     def __init__(self, model: LumpedParams, config: Mapping[str, Any] | None = None) -> None:
         super().__init__(model, config)

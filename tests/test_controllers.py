@@ -86,6 +86,25 @@ def test_defaults_and_tunable_ranges(name):
 
 
 @pytest.mark.parametrize("name", NAMES)
+def test_robust_tunable_ranges_and_options(name, model):
+    """robust_tunable: at most 8 numeric keys with valid ranges; robust_options: accepted
+    values; the controller builds with the options and the centre of every range."""
+    cls = CLASSES[name]
+    assert len(cls.robust_tunable) <= 8
+    centre = {}
+    for k, (lo, hi, scale) in cls.robust_tunable.items():
+        assert isinstance(cls.defaults[k], float) and k not in cls.robust_options
+        assert scale in ("log", "linear") and lo < hi and (scale == "linear" or lo > 0)
+        centre[k] = math.sqrt(lo * hi) if scale == "log" else 0.5 * (lo + hi)
+    assert set(cls.robust_options) <= set(cls.defaults)
+    ctrl = make(name, model, {**cls.robust_options, **centre})
+    assert ctrl.update(0.0, np.zeros((1, 6)), np.full((1, 4), model.omega_hover)).omega.shape \
+        == (1, 4)
+    if name != "pid":  # the robust options turn on what the paper set keeps off
+        assert any(cls.defaults[k] != v for k, v in cls.robust_options.items())
+
+
+@pytest.mark.parametrize("name", NAMES)
 def test_bad_config_raises_one_line_naming_the_value(name, model):
     with pytest.raises(QuadrigError, match="bogus_gain"):
         make(name, model, {"bogus_gain": 1.0})
