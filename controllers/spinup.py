@@ -99,7 +99,8 @@ class SpinUpFeedforward:
         T = 0.0 if self.t_prev is None else max(t - self.t_prev, 0.0)
         prev = net_rotor_speed(omega) if self.omega_r_prev is None else self.omega_r_prev
         alloc = self.allocator
-        _, lam, _ = alloc.thrusts(tau)
+        first = alloc(tau)
+        lam = first.tilt_scale
         d13, d24 = lam * tau[:, 1] / alloc.l, lam * tau[:, 0] / alloc.l
         lo, hi = alloc.s13_interval(d13, d24)
         total, wish = alloc.total_thrust, tau[:, 2]
@@ -113,7 +114,6 @@ class SpinUpFeedforward:
         g_lo, g_hi = g(lo)[0], g(hi)[0]
         a, b = lo.copy(), hi.copy()
         # start: the first-order solution (module doc) as a pair sum, inside the interval
-        first = alloc(tau)
         tau_z = (T * wish + self.c * first.torque[:, 2]
                  + self.Jp * (net_rotor_speed(first.omega) - prev)) / (self.c + T)
         s13 = np.clip(0.5 * (total + tau_z / self.d_over_b), lo, hi)
