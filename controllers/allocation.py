@@ -107,6 +107,15 @@ class Allocator:
         self.l = p.l
         self.d_over_b = p.d / p.b
 
+    def s13_interval(self, d13: np.ndarray, d24: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(lo, hi)``: the pair sums ``S13 = F1 + F3`` that keep all four thrusts inside
+        their limits for the differences ``d13 = F3 - F1``, ``d24 = F4 - F2`` [N] (empty
+        where lo > hi) and the total thrust ``m g``."""
+        a, c = np.abs(d13), np.abs(d24)
+        T, fmin, fmax = self.total_thrust, self.f_min, self.f_max
+        return (np.maximum(2 * fmin + a, T - 2 * fmax + c),
+                np.minimum(2 * fmax - a, T - 2 * fmin - c))
+
     def thrusts(self, torque: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Thrusts [N] for ``torque`` (..., 3) = (tau_x, tau_y, tau_z) [N m], with the policy.
 
@@ -125,9 +134,8 @@ class Allocator:
         with np.errstate(divide="ignore", invalid="ignore"):
             lam = np.minimum(1.0, np.minimum((fmax - fmin) / a, (fmax - fmin) / c))
             lam = np.minimum(lam, np.minimum((T - 4 * fmin) / (a + c), (4 * fmax - T) / (a + c)))
-        d13, d24, a, c = lam * d13, lam * d24, lam * a, lam * c
-        lo = np.maximum(2 * fmin + a, T - 2 * fmax + c)
-        hi = np.minimum(2 * fmax - a, T - 2 * fmin - c)
+        d13, d24 = lam * d13, lam * d24
+        lo, hi = self.s13_interval(d13, d24)
         s13_wish = 0.5 * (T + tz / self.d_over_b)  # S13 - S24 = tau_z b / d
         s13 = np.minimum(np.maximum(s13_wish, lo), hi)
         s24 = T - s13
@@ -151,9 +159,10 @@ class TorqueController(Controller):
 
     Subclasses implement :meth:`torques` over N rows; a ``torques`` with a ``ref``
     parameter gets the reference (N, 6) or None, one without it (written before references)
-    is called with three arguments. ``info`` gets the requested torques
-    ``tau_x, tau_y, tau_z`` [N m], the allocator's ``tilt_scale`` [-] and ``yaw_clipped``
-    (0/1), each (N,), plus the subclass's own entries.
+    is called with three arguments; :meth:`adjust_torques` may then change them. ``info``
+    gets the torques handed to the allocator ``tau_x, tau_y, tau_z`` [N m], the
+    allocator's ``tilt_scale`` [-] and ``yaw_clipped`` (0/1), each (N,), plus the
+    subclass's own entries.
     """
 
     def __init__(self, model: LumpedParams, config: Mapping[str, Any] | None = None) -> None:
@@ -184,6 +193,12 @@ class TorqueController(Controller):
         """
         raise NotImplementedError
 
+    def adjust_torques(self, t: float, tau: np.ndarray, omega: np.ndarray) -> np.ndarray:
+        """The torques (N, 3) [N m] handed to the allocator, from those :meth:`torques`
+        asked for (``tau`` itself here; the yaw feed-forward of
+        :mod:`~quadrig_controllers.spinup` replaces the yaw entry)."""
+        return tau
+
     def update(self, t: float, x: np.ndarray, omega: np.ndarray,
                ref: np.ndarray | None = None) -> BatchCommand:
         x, omega = batch_inputs(x, omega)
@@ -193,6 +208,7 @@ class TorqueController(Controller):
                 tau, info = self.torques(t, x, omega, ref)
             else:
                 tau, info = self.torques(t, x, omega)
+            tau = self.adjust_torques(t, tau, omega)
             alloc = self.allocator(tau)
         info.update(tau_x=tau[:, 0].copy(), tau_y=tau[:, 1].copy(), tau_z=tau[:, 2].copy(),
                     tilt_scale=np.asarray(alloc.tilt_scale, dtype=float),

@@ -30,7 +30,7 @@ augmented with the integrals of the three angle errors, ``z = int (q - q_ref) dt
 
 the CARE of ``(A_a, B_a, Q_a, R)`` is solved once and ``u = -K_x e - K_i z`` with
 ``[K_x K_i] = R^-1 B_a^T P_a`` (python-control's ``lqr(..., integral_action=C)`` gives the
-same gain; ``tests/test_controllers.py``). A constant disturbance torque or rotor loss then
+same gain; ``tests/test_lqi.py``). A constant disturbance torque or rotor loss then
 leaves no steady offset. The integrators are state: ``z`` (N, 3), reset to zero by
 ``reset(n)``. Each step adds ``e_prev (t - t_prev)`` (the angle error of the previous step
 over the interval since, forward Euler), except on rows whose previous command the rotor
@@ -55,6 +55,7 @@ from quadrig_mj.errors import QuadrigError
 from ._config import checked
 from .allocation import Allocator, rowwise_matvec
 from .base import BatchCommand, Controller, batch_inputs, batch_ref, tracking_error
+from .integral import Integrator
 
 
 def lqr(A: np.ndarray, B: np.ndarray, Q: np.ndarray,
@@ -98,11 +99,15 @@ INTEGRAL_DEFAULTS: Mapping[str, Any] = {"integral": False, "q_integral": 1.0e4}
 def lqi_model(A: np.ndarray, B: np.ndarray, n_int: int = 3
               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``A_a, B_a, C``: ``(A, B)`` augmented with the integrals of the first ``n_int`` states
-    (``z_dot = C x``, ``C = [I 0]``), the integrals last (module doc)."""
-    n, m = B.shape
+    (``z_dot = C x``, ``C = [I 0]``), the integrals last (module doc). ``A`` (..., n, n) and
+    ``B`` (..., n, m) may be stacks (one augmentation per item, entries copied)."""
+    n, m = B.shape[-2:]
     C = np.eye(n_int, n)
-    A_a = np.block([[A, np.zeros((n, n_int))], [C, np.zeros((n_int, n_int))]])
-    B_a = np.vstack([B, np.zeros((n_int, m))])
+    A_a = np.zeros(A.shape[:-2] + (n + n_int, n + n_int))
+    A_a[..., :n, :n] = A
+    A_a[..., n:, :n] = C
+    B_a = np.zeros(B.shape[:-2] + (n + n_int, m))
+    B_a[..., :n, :] = B
     return A_a, B_a, C
 
 
@@ -125,11 +130,13 @@ class LQRController(Controller):
         "q_rate": (1.0e-2, 1.0e6, "log"), "q_yaw_rate": (1.0e-2, 1.0e6, "log"),
     }
     #: What the robust tuner (``quadrig tune --objective robust``) searches, with
-    #: ``robust_options`` fixed: the same weights plus the integral weight, with LQI on.
+    #: ``robust_options`` fixed: the ITSE ranges plus the integral weight, with LQI on (LQI
+    #: stabilizes the linear model for any positive weights).
     robust_tunable: ClassVar[dict[str, tuple[float, float, str]]] = {
         **tunable, "q_integral": (1.0e0, 1.0e8, "log"),
     }
-    robust_options: ClassVar[Mapping[str, Any]] = {"integral": True}
+    #: Fixed options of the robust search: integral action.
+    robust_options: ClassVar[dict[str, Any]] = {"integral": True}
 
     def __init__(self, model: LumpedParams, config: Mapping[str, Any] | None = None) -> None:
         super().__init__(model, config)
@@ -155,10 +162,18 @@ class LQRController(Controller):
         """Prepare ``n`` runs; with integral action, zero integrators ``z`` (n, 3) [rad s]."""
         super().reset(n)
         if getattr(self, "integral", False):
-            self.z = np.zeros((self.n, 3))
-            self.e_prev = np.zeros((self.n, 3))
-            self.hold = np.zeros(self.n, dtype=bool)
-            self.t_prev: float | None = None
+            self.integrator = Integrator(3)
+            self.integrator.reset(self.n)
+
+    @property
+    def z(self) -> np.ndarray:
+        """(N, 3) the angle-error integrals [rad s] (integral action only)."""
+        return self.integrator.z
+
+    @property
+    def t_prev(self) -> float | None:
+        """Time of the last step [s] (integral action only; None after reset)."""
+        return self.integrator.t_prev
 
     @property
     def gain(self) -> np.ndarray:
@@ -193,19 +208,18 @@ class LQRController(Controller):
         """LQI step (module doc): integrate, hold where the last command was cut, then
         ``u = -[K_x K_i] [e; z]``. ``info`` adds ``z_phi, z_theta, z_psi`` [rad s] and
         ``integrating`` (1 where the integrators grew this step, else 0)."""
+        e_aug, info = self._integrate(t, e)
+        return self._finish_integral(t, e, self._command(e_aug, self.K_aug, info))
+
+    def _integrate(self, t: float, e: np.ndarray) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """Advance the integrators to ``t``; returns ``[e; z]`` (N, 9) and their info."""
         if len(e) != self.n:
             raise ValueError(f"controller {self.name}: {len(e)} rows but reset({self.n})")
-        grew = np.zeros(self.n)
-        if self.t_prev is not None and t > self.t_prev:
-            grow = ~self.hold
-            with np.errstate(invalid="ignore", over="ignore"):
-                z = self.z + self.e_prev * (t - self.t_prev)
-            self.z = np.where(grow[:, None], z, self.z)
-            grew = grow.astype(float)
-        info = {"z_phi": self.z[:, 0].copy(), "z_theta": self.z[:, 1].copy(),
-                "z_psi": self.z[:, 2].copy(), "integrating": grew}
-        cmd = self._command(np.concatenate([e, self.z], axis=1), self.K_aug, info)
-        self.hold = np.asarray(cmd.saturated, dtype=bool).copy()
-        self.e_prev = e[:, :3].copy()
-        self.t_prev = float(t)
+        grew = self.integrator.advance(t)
+        info = {**self.integrator.info(), "integrating": grew[:, 0].astype(float)}
+        return np.concatenate([e, self.integrator.z], axis=1), info
+
+    def _finish_integral(self, t: float, e: np.ndarray, cmd: BatchCommand) -> BatchCommand:
+        """Record this step's angle errors; rows the limits cut are held next interval."""
+        self.integrator.record(t, e[:, :3], cmd.saturated)
         return cmd

@@ -76,7 +76,7 @@ def test_defaults_and_tunable_ranges(name):
     cls = CLASSES[name]
     assert cls.defaults
     for k, v in cls.defaults.items():
-        assert isinstance(v, (bool, float)), (k, v)
+        assert isinstance(v, (bool, float, str)), (k, v)
     assert cls.tunable
     for k, (lo, hi, scale) in cls.tunable.items():
         default = cls.defaults[k]
@@ -86,11 +86,31 @@ def test_defaults_and_tunable_ranges(name):
 
 
 @pytest.mark.parametrize("name", NAMES)
+def test_robust_tunable_ranges_and_options(name, model):
+    """robust_tunable: at most 8 numeric keys with valid ranges; robust_options: accepted
+    values; the controller builds with the options and the centre of every range."""
+    cls = CLASSES[name]
+    assert len(cls.robust_tunable) <= 8
+    centre = {}
+    for k, (lo, hi, scale) in cls.robust_tunable.items():
+        assert isinstance(cls.defaults[k], float) and k not in cls.robust_options
+        assert scale in ("log", "linear") and lo < hi and (scale == "linear" or lo > 0)
+        centre[k] = math.sqrt(lo * hi) if scale == "log" else 0.5 * (lo + hi)
+    assert set(cls.robust_options) <= set(cls.defaults)
+    ctrl = make(name, model, {**cls.robust_options, **centre})
+    assert ctrl.update(0.0, np.zeros((1, 6)), np.full((1, 4), model.omega_hover)).omega.shape \
+        == (1, 4)
+    if name != "pid":  # the robust options turn on what the paper set keeps off
+        assert any(cls.defaults[k] != v for k, v in cls.robust_options.items())
+
+
+@pytest.mark.parametrize("name", NAMES)
 def test_bad_config_raises_one_line_naming_the_value(name, model):
     with pytest.raises(QuadrigError, match="bogus_gain"):
         make(name, model, {"bogus_gain": 1.0})
     for key, default in CLASSES[name].defaults.items():
-        bad_values = ["yes", 1] if isinstance(default, bool) else [-1.0, math.nan, True, "2"]
+        bad_values = (["yes", 1] if isinstance(default, bool) else ["no-such-variant", 1]
+                      if isinstance(default, str) else [-1.0, math.nan, True, "2"])
         for bad in bad_values:
             with pytest.raises(QuadrigError, match=key) as e:
                 make(name, model, {key: bad})
@@ -456,7 +476,12 @@ BATCH_CONFIGS = [("lqr", {}), ("gain-scheduled", {}), ("gain-scheduled", {"newto
                  ("gain-scheduled", {"force_full_solve": True}),
                  ("feedback-linearization", {}), ("sliding-mode", {}),
                  ("sliding-mode", {"boundary_layer": 0.05}), ("pid", {}),
-                 ("pid", {"kp_phi": 1e4, "ki_phi": 1e4})]
+                 ("pid", {"kp_phi": 1e4, "ki_phi": 1e4}),
+                 # issue 10: integral states, the yaw feed-forward, super-twisting
+                 ("lqr", {"integral": True}), ("gain-scheduled", {"integral": True}),
+                 ("feedback-linearization", {"integral": True, "spinup_feedforward": True}),
+                 ("sliding-mode", {"variant": "super-twisting", "integral": True,
+                                   "spinup_feedforward": True})]
 
 
 def assert_rows_equal(batch: BatchCommand, i: int, single: BatchCommand) -> None:

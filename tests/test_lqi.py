@@ -86,8 +86,8 @@ def test_lqi_removes_the_offset_of_a_constant_torque() -> None:
     """torque_step (realistic rig, 0.1 N m about x from 3 s): plain LQR keeps an offset
     over 0.01 rad over the last second; LQI is back within 0.01 rad."""
     spec = api.load_scenario("torque_step")
-    plain = api.run(spec, "lqr")
-    lqi = api.run(spec, "lqr", config=CFG)
+    plain = api.run(spec, "lqr", gains="paper")
+    lqi = api.run(spec, "lqr", config=CFG, gains="paper")
     last = slice(-int(round(1.0 / spec.scenario.control_period_s)), None)
     assert plain.result.status == "ok" and lqi.result.status == "ok"
     assert np.abs(plain.result.x[last, 0]).mean() > 0.01
