@@ -131,8 +131,9 @@ class FeedbackLinearizationController(IntegratingTorqueController):
     #: What a robust tuner searches with :attr:`robust_options` on (8 keys; ``ki_psi`` is
     #: fixed there). The feed-forward lifts the kick bound on ``kd_psi`` (the sampled
     #: bound is 2 / T, 2000 1/s at 1 ms); the integral needs ``kd kp > ki`` per axis.
-    #: Checked by hand: kp 100, kd 20, ki 200 (tilt), kp_psi 100, kd_psi 30 stay ok and
-    #: within 0.01 rad on nominal, realistic, torque_step and rotor_loss.
+    #: Checked by hand: kp 100, kd 20, ki 100 (tilt), kp_psi 3, kd_psi 3.5 fail no run of
+    #: the robust design set; yaw gains kp_psi 0.3 or 10 reach the yaw stop from the
+    #: corners (the robust tuner's start, quadrig_mj.studies.robust).
     robust_tunable: ClassVar[dict[str, tuple[float, float, str]]] = {
         "kp_phi": (1.0e0, 1.0e4, "log"), "kd_phi": (3.0e-1, 3.0e2, "log"),
         "ki_phi": (1.0e-1, 1.0e4, "log"),
@@ -141,9 +142,9 @@ class FeedbackLinearizationController(IntegratingTorqueController):
         "kp_psi": (1.0e0, 1.0e4, "log"), "kd_psi": (3.0e-1, 1.0e3, "log"),
     }
     #: Fixed options of the robust search: integral action (yaw integral gain fixed at
-    #: 20 1/s^3) and the spin-up feed-forward.
+    #: 1 1/s^3, below kp_psi kd_psi for yaw gains from 1) and the spin-up feed-forward.
     robust_options: ClassVar[dict[str, Any]] = {"integral": True, "spinup_feedforward": True,
-                                                "ki_psi": 20.0}
+                                                "ki_psi": 1.0}
 
     def __init__(self, model: LumpedParams, config: Mapping[str, Any] | None = None) -> None:
         super().__init__(model, config)

@@ -251,6 +251,9 @@ class RobustSettings:
     seed: int = 1
     significant_digits: int = 4
     start_from: str = ""
+    #: Start values that replace the start set's (e.g. when the paper gains cannot work
+    #: with the robust options), as (key, value) pairs.
+    start_values: tuple[tuple[str, float], ...] = ()
     design: CaseSet = field(default_factory=CaseSet)
     validation: CaseSet = field(default_factory=lambda: CaseSet(
         seed=VALIDATION_SEED, plants=12, realistic=6, corners=8))
@@ -268,7 +271,17 @@ class RobustSettings:
 #: with them). Gain scheduling shares LQR's weights and equals it at hover but costs ~30x
 #: more per run (its warm-started Newton steps fall back to full CARE solves while the
 #: rotors are at their limits), so it starts from LQR's robust weights.
-DEFAULT_ROBUST_SETTINGS: dict[str, RobustSettings] = {}
+#: Feedback linearization's paper gains rely on the spin-up reaction to damp yaw
+#: (kd_psi = 1.5e-4) and are unstable with the spin-up feed-forward on, so its search
+#: starts from gentle hand-checked gains instead (tilt natural frequency 10 rad/s, damping
+#: 1, integral 100 < kp kd; yaw kp 3, kd 3.5, with the fixed yaw integral 1 < kp kd: no
+#: failure on the design set; yaw kp 0.3 or 10 reach the yaw stop from the corners).
+DEFAULT_ROBUST_SETTINGS: dict[str, RobustSettings] = {
+    "feedback-linearization": RobustSettings(start_values=(
+        ("kp_phi", 100.0), ("kd_phi", 20.0), ("ki_phi", 100.0),
+        ("kp_theta", 100.0), ("kd_theta", 20.0), ("ki_theta", 100.0),
+        ("kp_psi", 3.0), ("kd_psi", 3.5))),
+}
 
 
 def default_robust_settings(controller: str) -> RobustSettings:
@@ -282,13 +295,14 @@ def start_params(controller: str, settings: RobustSettings, robust_path=None) ->
     from quadrig_mj.studies import tuning
 
     if not settings.start_from:
-        return tuning.tuned_params(controller, tuning.PAPER_PATH)
-    path = ROBUST_PATH if robust_path is None else robust_path
-    base = tuning.tuned_params(settings.start_from, path)
-    if not base:
-        raise QuadrigError(f"tune {controller}: start_from = {settings.start_from!r} has no "
-                           f"entry in {path} (tune it first)")
-    return base
+        base = tuning.tuned_params(controller, tuning.PAPER_PATH)
+    else:
+        path = ROBUST_PATH if robust_path is None else robust_path
+        base = tuning.tuned_params(settings.start_from, path)
+        if not base:
+            raise QuadrigError(f"tune {controller}: start_from = {settings.start_from!r} has "
+                               f"no entry in {path} (tune it first)")
+    return {**base, **dict(settings.start_values)}
 
 
 @dataclass(frozen=True)
@@ -440,7 +454,8 @@ def entry(r: RobustResult) -> dict[str, Any]:
 
     search = {"optimizer": "cma-es", "generations": st.generations, "popsize": st.popsize,
               "sigma0": st.sigma0, "seed": st.seed,
-              "significant_digits": st.significant_digits, "start_from": st.start_from}
+              "significant_digits": st.significant_digits, "start_from": st.start_from,
+              "start_values": dict(st.start_values)}
     search.update({f"design_{k}": v for k, v in case_set(st.design).items()})
     search.update({f"validation_{k}": v for k, v in case_set(st.validation).items()})
     return {"objective": "robust", "percentile": ROBUST_PERCENTILE,
