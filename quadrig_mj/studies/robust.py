@@ -268,15 +268,19 @@ class RobustSettings:
 
 
 #: Per-controller settings of ``quadrig tune --objective robust`` (the shipped set was made
-#: with them). Gain scheduling shares LQR's weights and equals it at hover but costs ~30x
-#: more per run (its warm-started Newton steps fall back to full CARE solves while the
-#: rotors are at their limits), so it starts from LQR's robust weights.
+#: with them). Gain scheduling shares LQR's weights and equals it at hover but costs more
+#: per run (a Riccati solve per step, full CARE solves when its warm-started Newton steps
+#: fail), so it takes LQR's robust weights.
 #: Feedback linearization's paper gains rely on the spin-up reaction to damp yaw
 #: (kd_psi = 1.5e-4) and are unstable with the spin-up feed-forward on, so its search
 #: starts from gentle hand-checked gains instead (tilt natural frequency 10 rad/s, damping
 #: 1, integral 100 < kp kd; yaw kp 3, kd 3.5, with the fixed yaw integral 1 < kp kd: no
 #: failure on the design set; yaw kp 0.3 or 10 reach the yaw stop from the corners).
 DEFAULT_ROBUST_SETTINGS: dict[str, RobustSettings] = {
+    # LQR's robust weights (and LQI), checked on gain scheduling's own design and
+    # validation runs; a search of its own would cost ~6x LQR's (measured: 20 Monte-Carlo
+    # plants in 24.7 s against 4.3 s), some 70 minutes on 2 cores.
+    "gain-scheduled": RobustSettings(start_from="lqr", generations=0),
     "feedback-linearization": RobustSettings(start_values=(
         ("kp_phi", 100.0), ("kd_phi", 20.0), ("ki_phi", 100.0),
         ("kp_theta", 100.0), ("kd_theta", 20.0), ("ki_theta", 100.0),
