@@ -438,6 +438,7 @@ BAD_ARGV: list[tuple[list[str], str]] = [
     (["tune", "lqr", "--objective", "robust", "--popsize", "1"], "--popsize"),
     (["tune", "lqr", "--objective", "robust", "--design-plants", "-1"], "--design-plants"),
     (["tune", "lqr", "--objective", "robust", "--workers", "0"], "--workers"),
+    (["tune", "lqr", "--scheduler", "nonsense"], "nonsense"),
     (["info", "nosuch.mcap"], "nosuch.mcap"),
     (["recover", "nosuch.mcap", "-o", "x.mcap"], "nosuch.mcap"),
     (["recover", "nosuch.mcap"], "--out"),

@@ -66,6 +66,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--force", action="store_true", help="robust: overwrite --plot")
     p.add_argument("--workers", type=int, default=None,
                    help="worker processes (default: all cores)")
+    p.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
+                   help="evaluate on this Dask distributed scheduler instead")
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     p.set_defaults(func=run)
 
@@ -89,6 +91,11 @@ def run(args: argparse.Namespace) -> int:
     if args.grid_points is not None:
         limits.check_count("--grid-points", args.grid_points, limits.MAX_GRID_POINTS,
                            minimum=-(1 << 63))  # the lower bounds: tuning.SearchSettings
+    if args.scheduler:
+        from quadrig_mj.studies.engine import check_scheduler_address, quiet_dask_logging
+
+        quiet_dask_logging()
+        check_scheduler_address(args.scheduler)
     if args.objective == "robust":
         return run_robust(args)
     if args.out is not None:
@@ -121,7 +128,7 @@ def run(args: argparse.Namespace) -> int:
                   else tuning.PAPER_PATH)
         t0 = time.perf_counter()
         r = tuning.tune(name, spec, settings, progress=progress, tuned_path=source,
-                        mapper=SweepMapper(args.workers))
+                        mapper=SweepMapper(args.workers, args.scheduler))
         wall = time.perf_counter() - t0
         params = ", ".join(f"{k} = {v!r}" for k, v in r.params.items())
         import math
@@ -208,7 +215,7 @@ def run_robust(args: argparse.Namespace) -> int:
         except QuadrigError as e:
             raise QuadrigError(f"--plot: {e}") from None
     progress = None if args.quiet else (lambda s: print(s, file=sys.stderr, flush=True))
-    runner = robust.sweep_runner(args.workers)
+    runner = robust.sweep_runner(args.workers, args.scheduler)
     differ = 0
     results = {}
     for name in names:
