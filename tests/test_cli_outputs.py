@@ -24,6 +24,18 @@ def test_tune_refuses_an_unwritable_output_before_tuning(capsys):
     assert "ITSE" not in capsys.readouterr().out
 
 
+def test_robust_tune_refuses_its_outputs_before_tuning(tmp_path, capsys):
+    plot = tmp_path / "conv.png"
+    plot.write_bytes(b"mine")
+    line = _one_line_error(capsys, ["tune", "lqr", "--objective", "robust", "--quiet",
+                                    "--out", str(tmp_path / "r.toml"), "--plot", str(plot)])
+    assert "--plot" in line and "--force" in line and plot.read_bytes() == b"mine"
+    line = _one_line_error(capsys, ["tune", "lqr", "--objective", "robust", "--quiet",
+                                    "--out", f"{UNWRITABLE}/r.toml"])
+    assert "--out" in line and UNWRITABLE in line
+    assert list(tmp_path.iterdir()) == [plot]
+
+
 def test_tune_writes_atomically(tmp_path, capsys):
     out = tmp_path / "tuned.toml"
     assert main(["tune", "lqr", "--quiet", "--max-evaluations", "2", "--grid-points", "1",
