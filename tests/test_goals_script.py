@@ -42,8 +42,9 @@ def test_json_is_not_overwritten_without_force(tmp_path):
 def test_small_run_writes_goals_with_force(tmp_path):
     out = tmp_path / "goals.json"
     out.write_text("old")
+    md = tmp_path / "goals.md"
     r = _run("--controllers", "lqr", "--mc", "2", "--no-starts", "--workers", "1",
-             "--no-progress", "--json", str(out), "--force", cwd=tmp_path)
+             "--no-progress", "--json", str(out), "--force", "--md", str(md), cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     data = json.loads(out.read_text())
     (ev,) = data["evaluations"]
@@ -59,3 +60,13 @@ def test_small_run_writes_goals_with_force(tmp_path):
     for k in ("ok:realistic", "ok:uncertain", "back:rotor_loss", "dropout"):
         assert isinstance(goals[k]["passed"], bool)
     assert "lqr (robust gains)" in r.stdout and "goals met" in r.stdout
+    # the Markdown tables: one row per goal, the same verdicts; --from-json rebuilds them
+    text = md.read_text()
+    assert "## lqr (robust gains; 2 Monte-Carlo plants" in text
+    assert text.count("\n| ") == len(ev["goals"]) + 1
+    again = tmp_path / "again.md"
+    r = _run("--from-json", str(out), "--md", str(again), cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert again.read_text() == text
+    r = _run("--from-json", str(md), "--md", str(tmp_path / "x.md"), cwd=tmp_path)
+    assert r.returncode == 2 and str(md) in r.stderr and "Traceback" not in r.stderr
