@@ -64,11 +64,24 @@ from typing import Any
 import numpy as np
 
 from quadrig_mj.errors import QuadrigError
+from quadrig_mj.plant.analytic import LumpedParams
+from quadrig_mj.sim.seedstep import seed_rk4, stack_params
 
 #: Accepted values of :attr:`HardwareConfig.rates`.
 RATE_SOURCES = ("ideal", "estimated")
 #: Accepted values of :attr:`HardwareConfig.rotor_speed_feedback`.
 ROTOR_FEEDBACKS = ("measured", "commanded")
+
+# ---- the freeze guard (HardwareConfig.freeze_guard; Sensors documents the test)
+#: K: samples a reading must stay unchanged before the guard may call it frozen.
+GUARD_MIN_SAMPLES = 5
+#: Counts the prediction must leave the frozen reading by (beyond the margins below).
+GUARD_COUNTS = 2
+#: Rate margin, in the estimate's own steps ``a q / T`` (one count change moves it by one).
+GUARD_RATE_STEPS = 2
+#: Acceleration the controllers' model may miss [rad/s^2]: above what the built-in faults
+#: leave unmodelled (rotor_loss: 0.3 b Omega_hover^2 l / Ix = 14; torque_step: 0.1 / Ix = 13).
+GUARD_ACCEL_MARGIN_RAD_S2 = 20.0
 def _is_int(v: Any) -> bool:
     return isinstance(v, (int, np.integer)) and not isinstance(v, bool)
 
@@ -104,6 +117,10 @@ class HardwareConfig:
         Steps of the rotor-speed command over [omega_min, omega_max]; ``None`` = exact.
     command_delay_samples:
         Control samples between computing a command and applying it.
+    freeze_guard:
+        Detect an encoder reading that stays frozen while the board's own prediction says
+        the angle moved, and report the prediction instead while it lasts (see
+        :class:`Sensors`); needs encoders (``encoder_cpr``).
     """
 
     encoder_cpr: int | None = None
@@ -115,6 +132,7 @@ class HardwareConfig:
     rotor_speed_noise_std_rad_s: float = 0.0
     command_levels: int | None = None
     command_delay_samples: int = 0
+    freeze_guard: bool = False
 
     def __post_init__(self) -> None:
         def pos_int(name: str, v: Any, allow_none: bool, minimum: int) -> None:
@@ -142,6 +160,12 @@ class HardwareConfig:
                                f"must be one of {', '.join(ROTOR_FEEDBACKS)}")
         pos_int("command_levels", self.command_levels, True, 1)
         pos_int("command_delay_samples", self.command_delay_samples, False, 0)
+        if not isinstance(self.freeze_guard, bool):
+            raise QuadrigError(f"hardware freeze_guard = {self.freeze_guard!r} must be true or "
+                               "false")
+        if self.freeze_guard and self.encoder_cpr is None:
+            raise QuadrigError("hardware freeze_guard = true needs encoders (set encoder_cpr): "
+                               "it tells a frozen count from a still rig")
 
     @property
     def counts_per_rev(self) -> int | None:
@@ -158,7 +182,7 @@ class HardwareConfig:
     def ideal_sensing(self) -> bool:
         return (self.encoder_cpr is None and self.angle_noise_std_rad == 0
                 and self.rates == "ideal" and self.rotor_speed_feedback == "measured"
-                and self.rotor_speed_noise_std_rad_s == 0)
+                and self.rotor_speed_noise_std_rad_s == 0 and not self.freeze_guard)
 
     @property
     def ideal_actuation(self) -> bool:
@@ -184,10 +208,53 @@ class Sensors:
     n_samples:
         Control samples each run will take (noise is drawn up front, run by run, so that a
         run's noise is the same alone as beside any other runs).
+    models:
+        Per run, the controllers' lumped model the freeze guard predicts with
+        (:func:`quadrig_mj.sim.scenarios.controllers_model`); needed for the runs with
+        ``freeze_guard``, ignored for the others.
+    motor_lags_s:
+        Per run, the motors' nominal time constant [s] (0: no lag), which the guard's
+        prediction puts between the commands sent and the rotor speeds.
+    stops_rad:
+        (low, high), each (N, 3): the joint stops [rad]; a reading at or beyond a stop is
+        never called frozen (the stop holds the frame, which the model does not know).
+
+    Freeze guard
+    ------------
+    With ``freeze_guard`` the board predicts each angle from the last sample at which its
+    reading changed: the seed's eqs. 2.1-2.3 (:func:`~quadrig_mj.plant.analytic.seed_rhs`,
+    the controllers' model, never the true plant) driven by the rotor speeds the board
+    sent, one classical RK4 step per control period. A changed reading resets that
+    channel of the prediction to the measurement (reading and rate estimate); an unchanged
+    one carries no news within its count, so the channel coasts. A channel is called
+    *frozen* when its reading has stayed unchanged for at least ``K =``
+    :data:`GUARD_MIN_SAMPLES` (5) samples and the prediction has left the reading by more
+    than ``2 q + r_m t + a_m t^2 / 2`` (t: time since the last change):
+
+    * 2 counts (:data:`GUARD_COUNTS`): the reading truncates (error in [0, q)) and its noise
+      is a sixth of a count on ``realistic``, so a rig that really moved more than one count
+      changes the reading; the second count is margin for the noise (6 sigma) and the
+      prediction's own error;
+    * ``r_m = 2 a q / T`` (:data:`GUARD_RATE_STEPS`; 0.58 rad/s on ``realistic``): a single
+      count change moves the rate estimate by ``a q / T``, so a rig at rest with dithering
+      counts shows rate estimates of that size, which the coast would integrate;
+    * ``a_m`` = :data:`GUARD_ACCEL_MARGIN_RAD_S2`: the acceleration the controllers' model
+      can miss (an unmodelled torque or rotor loss), which the coast integrates twice.
+
+    A rig at rest or settling never trips it (``tests/test_freeze_guard.py`` counts the
+    triggers on ``realistic``, ``torque_step``, ``rotor_loss`` and ``stops``); the
+    ``sensor_dropout`` run (phi_dot = 1.26 rad/s when the count freezes) trips it about
+    10 ms after the freeze. While a channel is frozen the board reports its predicted
+    angle and rate; when the reading changes again it reports the reading, and the rate
+    filter restarts at the predicted rate (the jump of the reading is not differenced, so
+    there is no kick). :attr:`guarded` (N, 3) holds the flags of the last sample.
     """
 
     def __init__(self, configs: Sequence[HardwareConfig], period_s: float,
-                 rngs: Sequence[np.random.Generator | None], n_samples: int) -> None:
+                 rngs: Sequence[np.random.Generator | None], n_samples: int,
+                 models: Sequence[LumpedParams | None] | None = None,
+                 motor_lags_s: Sequence[float] | None = None,
+                 stops_rad: tuple[np.ndarray, np.ndarray] | None = None) -> None:
         n = len(configs)
         self.n = n
         self.period_s = period_s
@@ -217,6 +284,32 @@ class Sensors:
                                                     (n_samples, 4))
         self._angles = np.zeros((n, 3))  # last sensed angles [rad]
         self._rates = np.zeros((n, 3))   # last sensed (or estimated) rates [rad/s]
+        self.guard = np.array([c.freeze_guard for c in configs])
+        self.any_guard = bool(self.guard.any())
+        #: (N, 3) whether the freeze guard reported the prediction at the last sample
+        self.guarded = np.zeros((n, 3), dtype=bool)
+        if self.any_guard:
+            ms = list(models) if models is not None else [None] * n
+            if len(ms) != n or any(m is None for m, g in zip(ms, self.guard) if g):
+                raise QuadrigError("internal error: the freeze guard needs the controllers' "
+                                   "model of every guarded run")
+            known = next(m for m in ms if m is not None)
+            self.model = stack_params([m if m is not None else known for m in ms])
+            self._margin_counts = GUARD_COUNTS * self.q
+            self._margin_rate = GUARD_RATE_STEPS * self.alpha * self.q / period_s
+            # the rate estimate's lag (module docstring), which the coast's start undoes
+            self._lag = np.array([0.0 if c.rates == "ideal" else
+                                  0.5 * period_s + (period_s / math.expm1(period_s / tau)
+                                                    if tau > 0 else 0.0)
+                                  for c, tau in zip(configs, taus)])
+            lags = list(motor_lags_s) if motor_lags_s is not None else [0.0] * n
+            self._motor_a = np.array([1.0 if m <= 0 else -math.expm1(-period_s / m)
+                                      for m in lags])[:, None]
+            self._w_pred: np.ndarray | None = None  # the predicted rotor speeds [rad/s]
+            self._stops = stops_rad if stops_rad is not None else (np.full((n, 3), -np.inf),
+                                                                   np.full((n, 3), np.inf))
+            self._coast = np.zeros((n, 6))
+            self._same = np.zeros((n, 3), dtype=int)
 
     def _read_angles(self, angles: np.ndarray, row: int) -> np.ndarray:
         a = angles
@@ -231,6 +324,11 @@ class Sensors:
         """Start the estimators as if they had been running at states ``x0`` (N, 6)."""
         self._angles = self._read_angles(np.asarray(x0[:, :3], dtype=float), 0)
         self._rates = np.array(x0[:, 3:6], dtype=float)
+        if self.any_guard:
+            self._coast = np.concatenate([self._angles, self._rates], axis=1)
+            self._same[:] = 0
+            self._w_pred = None
+            self.guarded[:] = False
 
     def measure(self, k: int, x: np.ndarray, omega: np.ndarray, omega_sent: np.ndarray,
                 frozen: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -251,10 +349,46 @@ class Sensors:
         est = self._rates + self.alpha[:, None] * (raw - self._rates)
         ideal_rates = x[:, 3:6] if frozen is None else np.where(frozen, self._rates, x[:, 3:6])
         rates = np.where(self.estimated[:, None], est, ideal_rates)
-        self._rates, self._angles = rates, angles
+        if self.any_guard:
+            angles, rates = self._guard(prev, angles, rates, omega_sent)
+        else:
+            self._rates, self._angles = rates, angles
         om = omega if self.rotor_noise is None else omega + self.rotor_noise[k]
         om = np.where(self.commanded[:, None], omega_sent, om)
         return np.concatenate([angles, rates], axis=1), om
+
+    def _guard(self, prev: np.ndarray, reading: np.ndarray, rates: np.ndarray,
+               omega_sent: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The freeze guard (class docstring) on this sample's readings and rate estimates;
+        keeps the estimator's state and returns what the board reports."""
+        T = self.period_s
+        w = self._w_pred
+        w = omega_sent if w is None else w + self._motor_a * (omega_sent - w)
+        self._w_pred = w
+        with np.errstate(all="ignore"):  # a diverging run ends on its own state
+            pred = seed_rk4(self.model, self._coast, w, T)
+        changed = reading != prev
+        same = np.where(changed, 0, self._same + 1)
+        t = same * T
+        margin = (self._margin_counts[:, None] + self._margin_rate[:, None] * t
+                  + (0.5 * GUARD_ACCEL_MARGIN_RAD_S2) * t * t)
+        off = np.abs(pred[:, :3] - reading) > margin
+        lo, hi = self._stops
+        on = (self.guard[:, None] & ~changed & (same >= GUARD_MIN_SAMPLES)
+              & (lo < reading) & (reading < hi)
+              & (self.guarded | off))
+        # counting again after a freeze: the filter restarts at the predicted rate
+        rates = np.where(self.guarded & changed, pred[:, 3:], rates)
+        self._rates, self._angles = rates, reading
+        self._same = same
+        # a fresh count restarts the coast at the reading and at the rate estimate advanced
+        # by its lag along the model's acceleration (the estimate trails the rate by it)
+        accel = (pred[:, 3:] - self._coast[:, 3:]) / T
+        self._coast = np.concatenate([np.where(changed, reading, pred[:, :3]),
+                                      np.where(changed, rates + self._lag[:, None] * accel,
+                                               pred[:, 3:])], axis=1)
+        self.guarded = on
+        return np.where(on, pred[:, :3], reading), np.where(on, pred[:, 3:], rates)
 
 
 class Actuators:

@@ -48,11 +48,13 @@ import numpy as np
 from quadrig_controllers.base import accepts_ref, as_batch
 from quadrig_mj.errors import QuadrigError
 from quadrig_mj.limits import MAX_LOOP_BYTES
-from quadrig_mj.plant.analytic import LumpedParams, seed_rhs
-from quadrig_mj.plant.model import Rig
+from quadrig_mj.plant.analytic import LumpedParams
+from quadrig_mj.plant.model import Rig, load_nominal_params
 from quadrig_mj.plant.rotor import aero_ctrl, motor_ctrl
-from quadrig_mj.sim.faults import FaultPlan
+from quadrig_mj.sim.faults import ANGLES, FaultPlan
 from quadrig_mj.sim.hardware import Actuators, Sensors
+from quadrig_mj.sim.seedstep import seed_rk4, stack_params
+from quadrig_mj.sim.scenario import controllers_model
 from quadrig_mj.sim.scenario import (DIVERGED, LIMIT_HIT, OK, SATURATED, SEED_EQUATIONS,
                                      Scenario)
 
@@ -144,7 +146,7 @@ class Run:
         self.omega = loop.omega[:, i]
         self.omega_cmd = loop.omega_cmd[:, i]
         self.saturated = loop.saturated[:, i]
-        self.info: dict[str, np.ndarray] = {}
+        self.info: dict[str, np.ndarray] = loop._info(i, None)
 
     @property
     def thrust_scale(self) -> np.ndarray:
@@ -262,14 +264,6 @@ class DataEngine(_RotorLaw):
         mujoco.mj_step(self.model, self.data)
 
 
-def _stacked_params(rigs: Sequence[Rig]) -> LumpedParams:
-    """Each run's lumped parameters as one record of (N,) arrays (``seed_accel`` is
-    elementwise, so row i of a stacked call is run i's own computation, bit for bit)."""
-    lumps = [LumpedParams.from_rig(r.params) for r in rigs]
-    return LumpedParams(**{f.name: np.array([getattr(p, f.name) for p in lumps])
-                           for f in dataclasses.fields(LumpedParams)})
-
-
 class SeedEngine:
     """The seed's eqs. 2.1-2.3 as the plant (``plant_model = "seed-equations"``), seen
     through the same live (N, ...) MuJoCo-layout arrays as the MuJoCo engines, so the loop,
@@ -312,7 +306,7 @@ class SeedEngine:
         self.iq, self.iv = r0.angle_qpos, r0.angle_dof
         self.iprop, self.iprop_q = r0.prop_dof, r0.prop_qpos
         self.h, self.substeps = float(m.opt.timestep), substeps
-        self.params = _stacked_params(rigs)
+        self.params = stack_params([LumpedParams.from_rig(r.params) for r in rigs])
         self._sub: tuple[bytes, LumpedParams] | None = None  # parameters of a subset of runs
         self.omega = np.zeros((n, 4))  # the speeds the rotors hold [rad/s]
 
@@ -351,12 +345,7 @@ class SeedEngine:
         x = np.concatenate([self.qpos[rows][:, self.iq], self.qvel[rows][:, self.iv]], axis=1)
         h = self.h
         with np.errstate(all="ignore"):  # a diverging run ends on its non-finite state
-            for _ in range(self.substeps):
-                k1 = seed_rhs(p, x, w)
-                k2 = seed_rhs(p, x + (0.5 * h) * k1, w)
-                k3 = seed_rhs(p, x + (0.5 * h) * k2, w)
-                k4 = seed_rhs(p, x + h * k3, w)
-                x = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+            x = seed_rk4(p, x, w, h, self.substeps)
         dt = self.substeps * h
         if ids is None:
             self.qpos[:, self.iq], self.qvel[:, self.iv] = x[:, :3], x[:, 3:]
@@ -465,7 +454,12 @@ class Loop:
         hw = [sc.hardware for sc in self.scenarios]
         rngs = [np.random.default_rng(sc.seed) if sc.rng_seed is not None else None
                 for sc in self.scenarios]
-        self.sensors = Sensors(hw, self.period_s, rngs, N + 1)  # + the final sample
+        models = [controllers_model(sc) if sc.hardware.freeze_guard else None
+                  for sc in self.scenarios]
+        lags = [load_nominal_params(sc.model_path).motor_time_constant_s if sc.motor_lag
+                else 0.0 for sc in self.scenarios]
+        self.sensors = Sensors(hw, self.period_s, rngs, N + 1, models, lags,  # + final sample
+                               (self.lo, self.hi))
         self.sensors.reset(x0)
         self.actuators = Actuators(hw, np.array([p.omega_min for p in params]),
                                    np.array([p.omega_max for p in params]), omega0, N)
@@ -488,6 +482,11 @@ class Loop:
             for i, sc in enumerate(self.scenarios):
                 if not sc.reference.is_zero:
                     self.ref[:, i] = sc.reference.evaluate(self.t)
+        #: (N, n, 3) 1 where the board's freeze guard reported its prediction for an angle
+        #: (``keep="full"`` and some run guarded; a run's ``info["board_freeze_guard"]``)
+        self.guard_flags: np.ndarray | None = None
+        if self.keep_full and self.sensors.any_guard:
+            self.guard_flags = np.zeros((N, n, 3))
         self.x_sensed = self.omega_sensed = self.omega_out = None
         if self.keep_full:
             self.x_sensed = np.full((N, n, 6), np.nan)
@@ -533,7 +532,10 @@ class Loop:
             om = self.qvel[:, self.iprop]
             act = self.active
             self.x[k, act], self.omega[k, act] = x[act], om[act]
+        was = self.sensors.guarded
         xs, oms = self.sensors.measure(k, x, om, self.omega_sent, self.faults.frozen)
+        if self.sensors.any_guard:
+            self._guard_events(k, t, was, self.sensors.guarded)
         if not (self._all_active or fresh):
             # ended runs: their controllers see their last (finite) inputs again
             act = self.active
@@ -543,6 +545,16 @@ class Loop:
         if self.keep_full and k < len(self.x_sensed):
             self.x_sensed[k], self.omega_sensed[k] = xs, oms
         return t, xs, oms
+
+    def _guard_events(self, k: int, t: float, was: np.ndarray, now: np.ndarray) -> None:
+        if self.guard_flags is not None and k < len(self.guard_flags):
+            self.guard_flags[k] = now
+        if (was == now).all():
+            return
+        for i, j in zip(*np.nonzero((was != now) & self.active[:, None])):
+            self.faults.events[i].append(
+                (t, f"{ANGLES[j]} freeze guard on: the board reports its prediction" if now[i, j]
+                 else f"{ANGLES[j]} freeze guard off: the board reports the reading"))
 
     def fail(self, rows: Sequence[int], status: str, message: str) -> None:
         """End the runs ``rows`` (indices) before command ``k`` is applied."""
@@ -664,11 +676,19 @@ class Loop:
                       t=self.t[:n + 1].copy(), x=rows(self.x, n + 1),
                       omega=rows(self.omega, n + 1), omega_cmd=rows(self.omega_cmd, n),
                       saturated=rows(self.saturated, n),
-                      info={key: v[:n].copy() for key, v in (info or {}).items()},
+                      info={key: v[:n].copy() for key, v in self._info(i, info).items()},
                       status=self.status[i], message=self.message[i],
                       x_sensed=rows(self.x_sensed, n), omega_sensed=rows(self.omega_sensed, n),
                       omega_out=rows(self.omega_out, n), events=list(self.faults.events[i]),
                       ref=(np.zeros((n + 1, 6)) if self.ref is None else rows(self.ref, n + 1)))
+
+
+    def _info(self, i: int, info: dict[str, np.ndarray] | None) -> dict[str, np.ndarray]:
+        """Run ``i``'s controller info, with the board's freeze-guard flags if it has any."""
+        out = dict(info or {})
+        if self.guard_flags is not None and self.scenarios[i].hardware.freeze_guard:
+            out["board_freeze_guard"] = self.guard_flags[:, i]
+        return out
 
 
 class _Group:

@@ -28,7 +28,8 @@ import numpy as np
 
 from quadrig_mj.errors import QuadrigError
 from quadrig_mj.limits import check_horizon
-from quadrig_mj.plant.model import Perturbation, Rig, load_rig
+from quadrig_mj.plant.analytic import LumpedParams
+from quadrig_mj.plant.model import Perturbation, Rig, load_nominal_params, load_rig
 from quadrig_mj.sim.faults import Fault, Recovery, RotorFault, SensorDropout, TorqueDisturbance
 from quadrig_mj.sim.hardware import HardwareConfig
 from quadrig_mj.sim.reference import Reference
@@ -224,3 +225,8 @@ class Scenario:
         """What the plant's data layout depends on (one ``mujoco.batch`` holds one layout;
         one loop, one plant model)."""
         return (self.model_path, self.motor_lag, self.plant_model)
+
+
+def controllers_model(scenario: Scenario) -> LumpedParams:
+    """What the controllers know: the lumped parameters of the *unperturbed* MJCF."""
+    return LumpedParams.from_rig(load_nominal_params(scenario.model_path))

@@ -51,7 +51,6 @@ from pathlib import Path
 from typing import Any
 
 import quadrig_controllers as qc
-from quadrig_mj.plant.analytic import LumpedParams
 from quadrig_mj.errors import QuadrigError
 from quadrig_mj.outputs import open_regular
 from quadrig_mj.limits import MAX_EXTENDS_DEPTH, MAX_SCENARIO_BYTES, MAX_TOML_DEPTH, check_horizon
@@ -59,7 +58,7 @@ from quadrig_mj.sim.faults import REALISM_KEYS, realism_from_tables
 from quadrig_mj.plant.model import Perturbation, load_nominal_joint_ranges, load_nominal_params
 from quadrig_mj.sim.reference import Reference, parse_reference
 from quadrig_mj.resources import SCENARIOS, package_dir
-from quadrig_mj.sim.scenario import MUJOCO, Scenario
+from quadrig_mj.sim.scenario import MUJOCO, Scenario, controllers_model  # noqa: F401
 
 #: Directory of the built-in scenarios (``scenarios/``, package data).
 SCENARIO_DIR = package_dir(SCENARIOS)
@@ -277,11 +276,6 @@ def check_timing(scenario: Scenario) -> None:
           else load_nominal_params(scenario.model_path).timestep_s)
     scenario.substeps(dt)
     check_horizon(f"scenario {scenario.name}", scenario.duration_s, scenario.control_steps())
-
-
-def controllers_model(scenario: Scenario) -> LumpedParams:
-    """What the controllers know: the lumped parameters of the *unperturbed* MJCF."""
-    return LumpedParams.from_rig(load_nominal_params(scenario.model_path))
 
 
 # ------------------------------------------------------------------------ checking helpers
