@@ -32,13 +32,25 @@ def _same(a, b):
         np.testing.assert_array_equal(getattr(a, f), getattr(b, f), err_msg=f)
 
 
-def test_guard_off_is_the_board_as_before_and_the_dropout_still_hits_the_stop():
+def test_the_realistic_board_has_the_guard_and_without_it_the_dropout_hits_the_stop():
+    # the shipped realistic family runs the guard (scenarios/realistic.toml)
+    for name in ("realistic", "sensor_dropout", "rotor_loss", "torque_step", "stops"):
+        assert api.load_scenario(name).scenario.hardware.freeze_guard, name
     # 0.6 s: past the stop the unguarded robust LQR reaches at 0.456 s
-    plain = api.run(_spec("sensor_dropout", None, 0.6), "lqr").result
     off = api.run(_spec("sensor_dropout", False, 0.6), "lqr").result
-    _same(plain, off)
     assert "board_freeze_guard" not in off.info
-    assert plain.status == "limit-hit", plain.message  # so the next test can fail
+    assert off.status == "limit-hit", off.message  # so the next test can fail
+
+
+def test_guard_off_is_the_board_as_before():
+    # a scenario without the key (the ideal rig has no encoders to guard; the realistic
+    # board written out without it) equals the same with freeze_guard = false
+    sc = api.load_scenario("realistic", duration_s=0.3)
+    hw = dc.asdict(sc.scenario.hardware)
+    assert hw.pop("freeze_guard") is True
+    plain = dc.replace(sc, scenario=dc.replace(sc.scenario, hardware=HardwareConfig(**hw)))
+    off = _spec("realistic", False, 0.3)
+    _same(api.run(plain, "lqr").result, api.run(off, "lqr").result)
 
 
 @pytest.mark.parametrize("controller", ["lqr", "gain-scheduled"])
