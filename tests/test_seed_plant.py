@@ -192,7 +192,10 @@ def test_loop_statuses_on_the_seed_plant(lumped: LumpedParams) -> None:
     assert r.status == LIMIT_HIT and "theta" in r.message
     assert np.isclose(np.abs(r.x[-1, 1]), np.deg2rad(40.0), atol=0.02)
     # realistic sensors and board, and a sensor dropout, are the loop's: they run here too
-    real = dataclasses.replace(load_scenario("realistic").scenario, motor_lag=False,
+    # (the board's freeze guard off: the frozen reading itself is what is checked)
+    base = load_scenario("realistic").scenario
+    real = dataclasses.replace(base, motor_lag=False,
+                               hardware=dataclasses.replace(base.hardware, freeze_guard=False),
                                plant_model=SEED, duration_s=0.5,
                                faults=(SensorDropout(joint="phi", time_s=0.1, duration_s=0.05),))
     r = api.run(ScenarioSpec(real), "lqr").result

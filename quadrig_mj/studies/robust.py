@@ -281,10 +281,10 @@ DEFAULT_ROBUST_SETTINGS: dict[str, RobustSettings] = {
     # validation runs; a search of its own would cost ~6x LQR's (measured: 20 Monte-Carlo
     # plants in 24.7 s against 4.3 s), some 70 minutes on 2 cores.
     "gain-scheduled": RobustSettings(start_from="lqr", generations=0),
-    # 8 generations (not 12): with the feed-forward's Newton steps a run costs ~2x LQR's;
+    # 6 generations (not 12): with the feed-forward's Newton steps a run costs ~2x LQR's;
     # first step 0.05 (not 0.2): with 0.2 (a factor ~6 on each gain) 16 of 20 design runs
     # failed on the best candidate of the first generation, its feasible region is narrow.
-    "feedback-linearization": RobustSettings(generations=8, sigma0=0.05, start_values=(
+    "feedback-linearization": RobustSettings(generations=6, sigma0=0.05, start_values=(
         ("kp_phi", 100.0), ("kd_phi", 20.0), ("ki_phi", 100.0),
         ("kp_theta", 100.0), ("kd_theta", 20.0), ("ki_theta", 100.0),
         ("kp_psi", 3.0), ("kd_psi", 3.5))),
