@@ -86,8 +86,8 @@ def markdown(docs: list[dict]) -> str:
                       f"plants, seed {doc['mc_seed']})", "",
                       "| goal | verdict | measured |", "|---|---|---|"]
             for g in ev["goals"]:
-                cell = str(g["measured"]).replace("|", "\\|")
-                lines.append(f"| {g['goal']} | {_mark(g['passed'])} | {cell} |")
+                goal, cell = (str(g[k]).replace("|", "\\|") for k in ("goal", "measured"))
+                lines.append(f"| {goal} | {_mark(g['passed'])} | {cell} |")
             lines.append("")
     return "\n".join(lines)
 

@@ -30,7 +30,7 @@ def regenerated(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def without_robustness(md: str) -> str:
     """``reproduction.md`` without its robustness section (the last one, when present)."""
     head, sep, _ = md.partition(f"\n{ROBUSTNESS_HEADING}")
-    return head + "\n" if sep else md
+    return head.rstrip("\n") + "\n" if sep else md
 
 
 @pytest.mark.parametrize("name", [f"{t.key}.csv" for t in TABLES + SEED_TABLES]
