@@ -72,14 +72,33 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def run(args: argparse.Namespace) -> int:
-    import dataclasses
-
+def _controllers(args: argparse.Namespace) -> tuple[str, ...]:
+    """The controllers CONTROLLER names (``all``: every registered one), each resolved (one
+    line naming the known ones if it is unknown)."""
     import quadrig_controllers
 
-    from quadrig_mj.studies import tuning
+    names = quadrig_controllers.names() if args.controller == "all" else (args.controller,)
+    for name in names:
+        quadrig_controllers.resolve(name)
+    return tuple(names)
+
+
+def _check_writable(option: str, path: Path, force: bool) -> None:
+    """Fail before tuning, not after: ``path`` must be writable (``option`` names it)."""
     from quadrig_mj.errors import QuadrigError
     from quadrig_mj.outputs import check_output
+
+    try:
+        check_output(path, force=force)
+    except QuadrigError as e:
+        raise QuadrigError(f"{option}: {e}") from None
+
+
+def run(args: argparse.Namespace) -> int:
+    import dataclasses
+    import math
+
+    from quadrig_mj.studies import tuning
     from quadrig_mj.sim.scenarios import load_scenario
     from quadrig_mj.studies.sweep import SweepMapper
 
@@ -102,15 +121,10 @@ def run(args: argparse.Namespace) -> int:
         path = args.out
     else:  # --check: the gains in use; writing: never into the installed package
         path = tuning.PAPER_PATH if args.check else DEFAULT_OUT
-    names = quadrig_controllers.names() if args.controller == "all" else (args.controller,)
-    for name in names:
-        quadrig_controllers.resolve(name)  # one line naming the known ones if unknown
+    names = _controllers(args)
     spec = load_scenario(args.scenario or tuning.TUNING_SCENARIO)
-    if not args.check:  # fail before tuning, not after; tune always replaces its file
-        try:
-            check_output(path, force=True)
-        except QuadrigError as e:
-            raise QuadrigError(f"--out: {e}") from None
+    if not args.check:  # tune always replaces its file
+        _check_writable("--out", path, force=True)
     progress = None if args.quiet else (lambda s: print(s, file=sys.stderr, flush=True))
     differ = 0
     for name in names:
@@ -131,8 +145,6 @@ def run(args: argparse.Namespace) -> int:
                         mapper=SweepMapper(args.workers, args.scheduler))
         wall = time.perf_counter() - t0
         params = ", ".join(f"{k} = {v!r}" for k, v in r.params.items())
-        import math
-
         best = (f"ITSE {r.itse!r} rad^2 s^2 on {r.scenario} with {params}"
                 if math.isfinite(r.itse) else
                 f"no candidate regulated on {r.scenario} (to within "
@@ -160,11 +172,8 @@ def run_robust(args: argparse.Namespace) -> int:
     """``--objective robust`` (module doc): CMA-ES per controller, then write or check."""
     import dataclasses
 
-    import quadrig_controllers
-
     from quadrig_mj import limits
     from quadrig_mj.errors import QuadrigError
-    from quadrig_mj.outputs import check_output
     from quadrig_mj.studies import robust, tuning
 
     for opt in ("max_evaluations", "grid_points", "scenario"):
@@ -200,20 +209,13 @@ def run_robust(args: argparse.Namespace) -> int:
         limits.check_count("--workers", args.workers, limits.MAX_WORKERS)
     path = args.out if args.out is not None else (
         robust.ROBUST_PATH if args.check else DEFAULT_ROBUST_OUT)
-    names = quadrig_controllers.names() if args.controller == "all" else (args.controller,)
+    names = _controllers(args)
     for name in names:
-        quadrig_controllers.resolve(name)
         robust.search_space(name)  # one line if it has nothing to tune
     if not args.check:
-        try:
-            check_output(path, force=True)
-        except QuadrigError as e:
-            raise QuadrigError(f"--out: {e}") from None
+        _check_writable("--out", path, force=True)
     if args.plot is not None:
-        try:
-            check_output(args.plot, force=args.force)
-        except QuadrigError as e:
-            raise QuadrigError(f"--plot: {e}") from None
+        _check_writable("--plot", args.plot, force=args.force)
     progress = None if args.quiet else (lambda s: print(s, file=sys.stderr, flush=True))
     runner = robust.sweep_runner(args.workers, args.scheduler)
     differ = 0

@@ -67,11 +67,11 @@ import numpy as np
 import quadrig_controllers as qc
 from quadrig_mj.errors import QuadrigError
 from quadrig_mj.plant.model import Perturbation
-from quadrig_mj.resources import CONTROLLERS, resource_path
 from quadrig_mj.sim.scenario import Scenario
 from quadrig_mj.sim.scenarios import load_scenario
 from quadrig_mj.studies.engine import run_sweep
 from quadrig_mj.studies.jobs import Job, PlantSpread, _seed_int, job_seeds
+from quadrig_mj.studies import tuning
 from quadrig_mj.studies.robustness import (TILT_BOUND_RAD, YAW_BOUND_RAD, SetSummary,
                                            summarize)
 
@@ -85,7 +85,7 @@ FAILURE_PENALTY = 1.0e6
 DESIGN_SEED = 1
 VALIDATION_SEED = 2
 #: The shipped robust gain set (package data), written by ``quadrig tune --objective robust``.
-ROBUST_PATH = resource_path(CONTROLLERS, "gains/robust.toml")  # = gain_set_path("robust")
+ROBUST_PATH = tuning.gain_set_path("robust")
 #: Fault scenarios in every case set.
 FAULT_CASES = ("torque_step", "rotor_loss", "stops")
 
@@ -299,8 +299,6 @@ def default_robust_settings(controller: str) -> RobustSettings:
 def start_params(controller: str, settings: RobustSettings, robust_path=None) -> dict[str, Any]:
     """Where the search starts: ``settings.start_from``'s entry in ``robust_path`` (default
     the shipped robust set), else ``controller``'s ``paper`` gains (else the box centre)."""
-    from quadrig_mj.studies import tuning
-
     if not settings.start_from:
         base = tuning.tuned_params(controller, tuning.PAPER_PATH)
     else:
@@ -336,7 +334,6 @@ class RobustResult:
     runs: int
     wall_s: float
     settings: RobustSettings
-    validation_rows: tuple[Mapping[str, Any], ...] = field(default=(), repr=False)
 
 
 def search_space(controller: str) -> tuple[dict[str, tuple[float, float, str]], dict[str, Any]]:
@@ -361,11 +358,9 @@ def tune_robust(controller: str, start: Mapping[str, Any] | None = None,
     """
     import cma
 
-    from quadrig_mj.studies.tuning import _Space
-
     runner = runner or sweep_runner()
     box, options = search_space(controller)
-    space = _Space(box, settings.significant_digits, controller)
+    space = tuning._Space(box, settings.significant_digits, controller)
     start = dict(start or {})
     x0 = [space.unit(k, float(start[k])) if k in start else 0.5 for k in space.keys]
     design_cases = cases(settings.design)
@@ -421,8 +416,7 @@ def tune_robust(controller: str, start: Mapping[str, Any] | None = None,
     return RobustResult(controller=controller, params=params, design=design,
                         validation=validation, start_params=config(x0), start_design=s_start,
                         generations=tuple(gens), candidates=len(cache), runs=runs[0],
-                        wall_s=time.perf_counter() - t0, settings=settings,
-                        validation_rows=tuple(rows))
+                        wall_s=time.perf_counter() - t0, settings=settings)
 
 
 def _fmt(f: float) -> str:
@@ -499,6 +493,4 @@ ROBUST_HEADER = """\
 
 def write_robust(results: Mapping[str, RobustResult], path=ROBUST_PATH) -> None:
     """Write (or update) a robust gains file; other controllers' entries are kept."""
-    from quadrig_mj.studies.tuning import write_entries
-
-    write_entries({n: entry(r) for n, r in results.items()}, path, header=ROBUST_HEADER)
+    tuning.write_entries({n: entry(r) for n, r in results.items()}, path, header=ROBUST_HEADER)
