@@ -22,8 +22,8 @@ section of reproduction.md; quadrig_mj/report/robustness.py): per controller and
 (paper, robust), the failures among --mc N Monte-Carlo plants (default 1000, sigma 0.1,
 seed 20261216), median and 95th-percentile ITSE, worst final error, and the status and
 final error on realistic, uncertain and each fault scenario; the figure shows the robust
-gains on realistic. Those runs take most of the time (about an hour on 2 cores with the
-default 1000 plants); --mc 0 leaves the section out.
+gains on realistic. Those runs take most of the time, growing with N (--mc 200: 499 s
+on 2 cores, measured); --mc 0 leaves the section out.
 """
 
 from __future__ import annotations
