@@ -35,6 +35,8 @@ MAX_TOML_DEPTH = 16
 MAX_EXTENDS_DEPTH = 16
 #: Largest rig description (a rig folder's ``rig.toml``) [bytes], checked before reading.
 MAX_RIG_DESCRIPTION_BYTES = 64 * 1024
+#: Largest CSV log that ``quadrig fit`` reads [bytes] (20 s at 500 Hz is about 1 MB).
+MAX_LOG_CSV_BYTES = 256 * MiB
 
 #: Largest MJCF attached to a recording that ``render --attached-model`` compiles [bytes],
 #: most XML elements in it, and most geoms / bodies in the compiled model.

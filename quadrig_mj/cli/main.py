@@ -34,6 +34,7 @@ COMMAND_MODULES = (
     "quadrig_mj.cli.cmd_view",
     "quadrig_mj.cli.cmd_plot",
     "quadrig_mj.cli.cmd_export",
+    "quadrig_mj.cli.cmd_fit",
 )
 
 

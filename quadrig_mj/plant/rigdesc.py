@@ -49,6 +49,8 @@ _INPUT = {"kind", "actuators"}
 _ENCODER = {"sensor", "counts_per_rev", "sign"}
 _MODEL = {"state", "keyframe"}
 _NAME = re.compile(r"[a-z0-9][a-z0-9_-]*\Z")
+#: Actuator dynamics a voltage motor may have: none, or a first-order lag (filterexact).
+_MOTOR_DYN = (int(mujoco.mjtDyn.mjDYN_NONE), int(mujoco.mjtDyn.mjDYN_FILTEREXACT))
 #: Relative tolerance of the read-back's structural checks (equal gears, equal arms, one
 #: pivot, a diagonal mass matrix): far above rounding, far below any real asymmetry.
 _TOL = 1e-9
@@ -274,7 +276,8 @@ class VoltageRig:
             raise QuadrigError(f"{where}: the model has {m.nu} actuators, {RIG_FILE} names "
                                f"{len(desc.actuators)}: every actuator must be a motor of the "
                                "input")
-        if np.any(m.key_qvel[self.key] != 0) or np.any(m.key_ctrl[self.key] != 0):
+        if np.any(m.key_qvel[self.key] != 0) or np.any(m.key_ctrl[self.key] != 0) \
+                or np.any(m.key_act[self.key] != 0):
             raise QuadrigError(f"{where}: keyframe {desc.keyframe!r} must be at rest with every "
                                "motor at 0 (qvel and ctrl zero): the nominal model's "
                                "operating point")
@@ -302,12 +305,19 @@ class VoltageRig:
             if not m.actuator_ctrllimited[a]:
                 raise QuadrigError(f"{where}: actuator {name!r} needs a ctrlrange (the motor "
                                    "voltage limits)")
-            if m.actuator_dyntype[a] != mujoco.mjtDyn.mjDYN_NONE or m.actuator_biastype[a] \
+            if int(m.actuator_dyntype[a]) not in _MOTOR_DYN or m.actuator_biastype[a] \
                     != mujoco.mjtBias.mjBIAS_NONE or m.actuator_gaintype[a] \
                     != mujoco.mjtGain.mjGAIN_FIXED or m.actuator_gainprm[a, 0] != 1.0 \
                     or np.any(m.actuator_damping[a] != 0):
                 raise QuadrigError(f"{where}: actuator {name!r} must be a plain motor "
-                                   "(force = gear * ctrl; no dynamics, bias, gain or damping)")
+                                   "(force = gear * ctrl, or gear * act with a first-order "
+                                   "motor lag dyntype=\"filterexact\"; no other dynamics, "
+                                   "bias, gain or damping)")
+            if m.actuator_dyntype[a] == mujoco.mjtDyn.mjDYN_FILTEREXACT and not (
+                    m.actuator_dynprm[a, 0] > 0 and m.actuator_actearly[a]):
+                raise QuadrigError(f"{where}: actuator {name!r}: a motor lag needs a time "
+                                   f"constant dynprm > 0 (got {float(m.actuator_dynprm[a, 0])}) "
+                                   "and actearly=\"true\" (no extra step of delay)")
             g = m.actuator_gear[a]
             if g[0] != 0 or g[1] != 0 or g[3] != 0 or g[4] != 0 or g[2] <= 0 or g[5] == 0:
                 raise QuadrigError(f"{where}: actuator {name!r} gear {g.tolist()} must be "
@@ -326,6 +336,11 @@ class VoltageRig:
         gear = m.actuator_gear[self.actuator]
         Kf, Kt = _common(gear[:, 2], "thrust gear Kf", desc.actuators, where), \
             _common(np.abs(gear[:, 5]), "torque gear |Kt|", desc.actuators, where)
+        # Motor lag: the filter's time constant, 0 for a plain motor; one value for all.
+        lag = np.where(m.actuator_dyntype[self.actuator] == mujoco.mjtDyn.mjDYN_FILTEREXACT,
+                       m.actuator_dynprm[self.actuator, 0], 0.0)
+        lag_s = 0.0 if not lag.any() else _common(lag, "motor lag time constant",
+                                                  desc.actuators, where)
         lo = _common(m.actuator_ctrlrange[self.actuator, 0], "ctrlrange low", desc.actuators,
                      where)
         hi = _common(m.actuator_ctrlrange[self.actuator, 1], "ctrlrange high", desc.actuators,
@@ -390,7 +405,7 @@ class VoltageRig:
             frictionloss=_floats(m.dof_frictionloss[self.dof]), ranges=tuple(ranges),
             counts_per_rev=tuple(e.counts_per_rev for e in enc),
             encoder_sign=tuple(e.sign for e in enc),
-            timestep_s=float(m.opt.timestep))
+            timestep_s=float(m.opt.timestep), motor_lag_s=float(lag_s))
 
 
 def _floats(v: Any) -> tuple[float, ...]:

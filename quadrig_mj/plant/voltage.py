@@ -15,7 +15,8 @@ state ``x = (q, q_dot)`` with the three angles ``q`` in the rig's state order an
 with ``J`` the joint inertias, ``L`` [m] the lever of each motor's thrust about each joint
 axis, ``S`` the component of each motor's reaction-torque axis along each joint axis (the
 spin direction), ``K_g`` the gravity stiffness (centre of mass below the pivot) and ``C``
-the joints' viscous damping. With the Hover's stated assumptions at their defaults
+the joints' viscous damping. A motor lag (:attr:`VoltageRigParams.motor_lag_s`) is left
+out: the model is the rig's rigid-body part. With the Hover's stated assumptions at their defaults
 (``K_g = C = 0``) this is the courseware model: a double integrator with the B rows
 ``Kt/Jy [-1, -1, 1, 1]`` (yaw), ``l Kf/Jp [1, -1, 0, 0]`` (pitch), ``l Kf/Jr [0, 0, 1, -1]``
 (roll). Joint friction (``frictionloss``) is not linear and is left out.
@@ -64,6 +65,9 @@ class VoltageRigParams:
     counts_per_rev: tuple[int, int, int]  # encoder counts per revolution (decoded)
     encoder_sign: tuple[int, int, int]  # angle = sign 2 pi counts / counts_per_rev
     timestep_s: float
+    #: First-order motor lag: thrust and torque follow the voltage with this time constant
+    #: [s] (actuator ``dyntype="filterexact"``); 0: at once. Not in :func:`linear_model`.
+    motor_lag_s: float = 0.0
 
 
 def linear_model(p: VoltageRigParams) -> tuple[np.ndarray, np.ndarray]:

@@ -1,0 +1,214 @@
+"""The fitted rig folder and its report: ``rig.toml``, the MJCF, ``fit.md``, ``fit.json``
+and two figures, every file checked before the first is written and each written
+atomically (:mod:`quadrig_mj.outputs`); nothing is overwritten without ``force``."""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+import os
+import tomllib
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from quadrig_mj.errors import QuadrigError
+from quadrig_mj.fit.core import CATALOGUE, FitResult
+from quadrig_mj.outputs import check_output, open_regular, write_output
+from quadrig_mj.plant.rigdesc import RIG_FILE
+
+__all__ = ["REPORT_FILES", "toml_text", "write_fit"]
+
+#: The report's files in the fitted folder (besides rig.toml and the MJCF).
+REPORT_FILES = ("fit.md", "fit.json", "fit_angles.png", "fit_residuals.png")
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        return repr(v)
+    if isinstance(v, str):
+        return json.dumps(v, ensure_ascii=False)  # a TOML basic string
+    if isinstance(v, list):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{ " + ", ".join(f"{k} = {_toml_value(x)}" for k, x in v.items()) + " }"
+    raise QuadrigError(f"cannot write {v!r} as TOML")
+
+
+def toml_text(data: dict[str, Any], header: str = "") -> str:
+    """A rig description's TOML: top-level keys, then one ``[table]`` per table, tables
+    inside tables inline (the layout of ``rig.toml``)."""
+    lines = [f"# {h}" if h else "#" for h in header.splitlines()]
+    lines += [f"{k} = {_toml_value(v)}" for k, v in data.items() if not isinstance(v, dict)]
+    for k, v in data.items():
+        if isinstance(v, dict):
+            lines += ["", f"[{k}]"] + [f"{kk} = {_toml_value(vv)}" for kk, vv in v.items()]
+    return "\n".join(lines) + "\n"
+
+
+def _figures(res: FitResult) -> tuple[bytes, bytes]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    segs = res.segments
+    log = segs.log
+    order = [("yaw", "pitch", "roll").index(r) for r in res.rig.description.state]
+    t_seg = segs.times
+    out = []
+    for kind in ("angles", "residuals"):
+        fig, axes = plt.subplots(3, 1, figsize=(10, 7.5), sharex=True)
+        for j, (ax, role) in enumerate(zip(axes, res.rig.description.state)):
+            if kind == "angles":
+                ax.plot(log.t, np.degrees(log.angles[:, order[j]]), color="0.3", lw=0.8,
+                        label="measured")
+                for s in range(len(segs)):
+                    ax.plot(t_seg[s], np.degrees(res.sim_before[s, :, j]), color="tab:red",
+                            lw=0.8, ls="--", label="unfitted rig" if s == 0 else None)
+                    ax.plot(t_seg[s], np.degrees(res.sim_after[s, :, j]), color="tab:blue",
+                            lw=1.0, label="fitted rig" if s == 0 else None)
+                ax.set_ylabel(f"{role} [deg]")
+            else:
+                for s in range(len(segs)):
+                    ax.plot(t_seg[s], np.degrees(segs.measured[s, :, j] - res.sim_before[s, :, j]),
+                            color="tab:red", lw=0.6, alpha=0.6,
+                            label="unfitted rig" if s == 0 else None)
+                    ax.plot(t_seg[s], np.degrees(segs.measured[s, :, j] - res.sim_after[s, :, j]),
+                            color="tab:blue", lw=0.8, label="fitted rig" if s == 0 else None)
+                ax.axhline(0.0, color="0.5", lw=0.5)
+                ax.set_ylabel(f"{role} residual [deg]")
+            ax.grid(True, lw=0.3)
+        axes[0].legend(loc="upper right", fontsize=8)
+        axes[-1].set_xlabel("t [s]")
+        title = ("measured angles and each segment simulated from its measured start"
+                 if kind == "angles" else "residual: measured - simulated, per segment")
+        axes[0].set_title(f"{title} ({segs.horizon_s:g} s segments)", fontsize=10)
+        fig.tight_layout()
+        buf = io.BytesIO()
+        fig.savefig(buf, format="png", dpi=90, metadata={"Software": None})
+        plt.close(fig)
+        out.append(buf.getvalue())
+    return out[0], out[1]
+
+
+def _num(v: float) -> str:
+    return "inf" if not math.isfinite(v) else f"{v:.5g}"
+
+
+def report_markdown(res: FitResult, rig_text: str, log_text: str, command: str) -> str:
+    """``fit.md``: the fitted parameters with intervals, the errors before and after."""
+    segs = res.segments
+    p0, p1 = res.nominal_rig.params, res.rig.params
+    md = [f"# Fit of rig {res.rig.description.name} to {Path(log_text).name}", "",
+          f"Written by `{command}` (quadrig_mj/fit, on `mujoco.sysid`; method: docs/fit.md).",
+          "", f"- rig: `{rig_text}`; log: `{log_text}`, t = {segs.log.t[0]:g} to "
+          f"{segs.log.t[-1]:g} s ({len(segs.log)} samples at {segs.log.period_s * 1e3:g} ms)",
+          f"- {len(segs)} segments of {segs.horizon_s:g} s, each simulated from its measured "
+          f"start state ({segs.skipped_stops} left out near the stops); "
+          f"{100 * segs.clipped_fraction:.1f} % of the logged commands clipped to the "
+          f"actuators' ctrlrange", f"- free: {', '.join(res.keys)}; {res.evaluations} "
+          f"rollouts of all segments, {res.iterations} iterations", "",
+          "## Fitted parameters (95 % confidence intervals)", "",
+          "The interval used is the segment-robust one (clustered by segment, no assumption "
+          "on the noise inside a segment); `sysid` is `mujoco.sysid.calculate_intervals`' "
+          "white-noise interval, for comparison. `inf`: the log does not determine it.", "",
+          "| parameter | unit | unfitted | fitted | ± 95 % | ± 95 % (sysid, white) | note |",
+          "|---|---|---|---|---|---|---|"]
+    white = res.white_half_widths if res.white_half_widths is not None else \
+        np.full(len(res.estimates), math.nan)
+    for e, w in zip(res.estimates, white):
+        md.append(f"| {e.label} | {e.unit} | {_num(e.nominal)} | {_num(e.value)} | "
+                  f"{_num(e.half_width)} | {_num(float(w))} | "
+                  f"{'at a bound' if e.at_bound else ''} |")
+    md += ["", "What each parameter is: " + "; ".join(
+        f"`{k}` {CATALOGUE[k].doc}" for k in res.keys) + ".", "",
+        "## Prediction error before and after", "",
+        "RMS angle error after the horizon, each segment simulated from its measured "
+        "(estimated) start state with the logged commands (what `quadrig fit --check` "
+        "prints).", "",
+        "| span | horizon | segments | unfitted rig [deg] | fitted rig [deg] |",
+        "|---|---|---|---|---|"]
+    for label, (a, b) in res.predictions.items():
+        md.append(f"| {label} (t = {a.t0:g} to {a.t1:g} s) | {a.horizon_s:g} s | "
+                  f"{a.segments} | {math.degrees(a.rms_all_rad):.4f} | "
+                  f"{math.degrees(b.rms_all_rad):.4f} |")
+    md += ["", f"Residual of the fit's segments, RMS over all samples: "
+           f"{math.degrees(res.residual_rms_before_rad):.4f} deg unfitted, "
+           f"{math.degrees(res.residual_rms_after_rad):.4f} deg fitted; after projecting out "
+           f"each segment's initial-state error: {math.degrees(res.projected_rms_rad):.4f} deg.",
+           "", "![angles](fit_angles.png)", "", "![residuals](fit_residuals.png)", "",
+           "## The fitted rig, read back by the loader", "",
+           "| quantity | unfitted | fitted |", "|---|---|---|",
+           f"| Kf [N/V] | {p0.Kf:.6g} | {p1.Kf:.6g} |",
+           f"| Kt [N m/V] | {p0.Kt:.6g} | {p1.Kt:.6g} |",
+           f"| motor lag [s] | {p0.motor_lag_s:.6g} | {p1.motor_lag_s:.6g} |",
+           f"| damping [N m s/rad] | {_tuple(p0.damping)} | {_tuple(p1.damping)} |",
+           f"| friction [N m] | {_tuple(p0.frictionloss)} | {_tuple(p1.frictionloss)} |",
+           f"| centre of mass below pivot [m] | {p0.com_below_pivot_m:.6g} | "
+           f"{p1.com_below_pivot_m:.6g} |",
+           f"| inertia [kg m^2] | {_tuple(p0.inertia)} | {_tuple(p1.inertia)} |", "",
+           f"Use it as a rig: `--rig {{this folder}}` (it loads with "
+           f"`quadrig_mj.plant.rigdesc.load_rig_folder`).", ""]
+    return "\n".join(md)
+
+
+def _tuple(v: Sequence[float]) -> str:
+    return ", ".join(f"{x:.5g}" for x in v)
+
+
+def write_fit(res: FitResult, out_dir: str | os.PathLike[str], force: bool, *,
+              rig_text: str, log_text: str, command: str) -> list[Path]:
+    """Write the fitted rig folder ``out_dir`` (module doc); returns the files written."""
+    spec = res.spec
+    if any(len(getattr(spec, kind)) for kind in ("meshes", "textures", "hfields", "skins")):
+        raise QuadrigError(f"rig {res.rig.description.name}: its MJCF uses asset files "
+                           "(meshes, textures, height fields or skins), which a fitted rig "
+                           "folder does not copy yet")
+    desc = res.rig.description
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise QuadrigError(f"-o {out} is not a directory")
+    names = [RIG_FILE, desc.mjcf.name, *REPORT_FILES]
+    if out.is_dir():
+        for n in names:
+            check_output(out / n, force)
+    with open_regular(desc.source, "a rig description") as f:
+        data = tomllib.loads(f.read().decode())
+    data["title"] = f"{desc.title} (fitted to {Path(log_text).name})"
+    data["mjcf"] = desc.mjcf.name
+    header = (f"{desc.title}, fitted by quadrig fit to {log_text}: see fit.md.\n"
+              "This file only names things; the fitted numbers are in the MJCF.")
+    fig_angles, fig_res = _figures(res)
+    payload = {
+        RIG_FILE: toml_text(data, header),
+        desc.mjcf.name: spec.to_xml(),
+        "fit.md": report_markdown(res, rig_text, log_text, command),
+        "fit.json": json.dumps({
+            "rig": rig_text, "log": log_text, "params": list(res.keys),
+            "horizon_s": res.segments.horizon_s, "segments": len(res.segments),
+            "estimates": [{"label": e.label, "unit": e.unit, "value": e.value,
+                           "nominal": e.nominal, "half_width_95": e.half_width,
+                           "at_bound": e.at_bound} for e in res.estimates],
+            "prediction_rms_rad": {k: {"unfitted": a.rms_all_rad, "fitted": b.rms_all_rad,
+                                       "horizon_s": a.horizon_s, "t0": a.t0, "t1": a.t1}
+                                   for k, (a, b) in res.predictions.items()},
+        }, indent=1, allow_nan=True) + "\n",
+        "fit_angles.png": fig_angles, "fit_residuals.png": fig_res}
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise QuadrigError(f"cannot create directory {out}: {e.strerror or e}") from None
+    for n in names:
+        check_output(out / n, force)
+    written = []
+    for n in names:
+        written.append(write_output(out / n, payload[n], force))
+    return written
