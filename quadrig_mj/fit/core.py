@@ -44,6 +44,8 @@ __all__ = ["CATALOGUE", "DEFAULT_PARAMS", "FitResult", "FreeParam", "Prediction"
 
 #: Half-width of the cubic fitted to the angles about a segment's start [s].
 STATE_FIT_HALF_WINDOW_S = 0.03
+#: The past a prediction estimates a segment's start state from [s] (:func:`predict`).
+ESTIMATE_WINDOW_S = 0.1
 #: A segment that comes within this of a joint's range (the stops) is left out [rad].
 STOP_MARGIN_RAD = math.radians(1.0)
 #: Confidence level of the intervals.
@@ -247,13 +249,16 @@ class Segments:
     inputs: np.ndarray  # the log's commands, clipped (n_log, n_u)
     skipped_stops: int
     clipped_fraction: float
+    #: Samples of each segment before its predicted span (its state estimate's past).
+    lead: int = 0
 
     def __len__(self) -> int:
         return len(self.start)
 
     @property
     def horizon_s(self) -> float:
-        return self.n * self.k * self.dt
+        """The predicted span of each segment [s] (after its lead)."""
+        return (self.n - self.lead) * self.k * self.dt
 
     @property
     def times(self) -> np.ndarray:
@@ -284,8 +289,12 @@ def initial_states(log: Log, index: np.ndarray, rig: VoltageRig,
     return q0, v0
 
 
-def make_segments(log: Log, rig: VoltageRig, horizon_s: float) -> Segments:
-    """Cut ``log`` into consecutive segments of ``horizon_s`` for ``rig`` (module doc)."""
+def make_segments(log: Log, rig: VoltageRig, horizon_s: float, lead_s: float = 0.0
+                  ) -> Segments:
+    """Cut ``log`` into consecutive segments of ``horizon_s`` for ``rig`` (module doc).
+
+    ``lead_s``: each segment starts that long (whole samples) before its span, the lead
+    being the past a prediction estimates its start state from (:func:`predict`)."""
     dt = float(rig.model.opt.timestep)
     T = log.period_s
     steps = np.diff(log.t)
@@ -311,8 +320,9 @@ def make_segments(log: Log, rig: VoltageRig, horizon_s: float) -> Segments:
     angles = log.angles[:, order]
     starts, skipped = [], 0
     ranges = rig.params.ranges
-    for i0 in range(0, len(log) - n, n):
-        seg = angles[i0:i0 + n + 1]
+    lead = round(lead_s / T)
+    for i0 in range(0, len(log) - n - lead, n):
+        seg = angles[i0:i0 + lead + n + 1]
         near_stop = any(r is not None and (seg[:, j].min() < r[0] + STOP_MARGIN_RAD
                                            or seg[:, j].max() > r[1] - STOP_MARGIN_RAD)
                         for j, r in enumerate(ranges))
@@ -327,14 +337,15 @@ def make_segments(log: Log, rig: VoltageRig, horizon_s: float) -> Segments:
                               else ""))
     start = np.array(starts)
     q0, v0 = initial_states(log, start, rig)
-    ctrl = np.empty((len(start), n * k + 1, inputs.shape[1]))
+    n_all = lead + n
+    ctrl = np.empty((len(start), n_all * k + 1, inputs.shape[1]))
     for s, i0 in enumerate(start):
-        ctrl[s, :-1] = np.repeat(inputs[i0:i0 + n], k, axis=0)
-        ctrl[s, -1] = inputs[i0 + n]
-    measured = angles[start[:, None] + np.arange(1, n + 1)[None, :]]
-    return Segments(log=log, n=n, k=k, dt=dt, start=start, q0=q0, v0=v0, ctrl=ctrl,
+        ctrl[s, :-1] = np.repeat(inputs[i0:i0 + n_all], k, axis=0)
+        ctrl[s, -1] = inputs[i0 + n_all]
+    measured = angles[start[:, None] + np.arange(1, n_all + 1)[None, :]]
+    return Segments(log=log, n=n_all, k=k, dt=dt, start=start, q0=q0, v0=v0, ctrl=ctrl,
                     measured=measured, inputs=inputs, skipped_stops=skipped,
-                    clipped_fraction=clipped)
+                    clipped_fraction=clipped, lead=lead)
 
 
 def projection(n: int, T: float) -> np.ndarray:
@@ -431,12 +442,28 @@ class Prediction:
 
 
 def predict(rig: VoltageRig, log: Log, horizon_s: float = CHECK_HORIZON_S) -> Prediction:
-    """The prediction error of ``rig`` on ``log`` (``quadrig fit --check``)."""
-    segs = make_segments(log, rig, horizon_s)
-    sim = rollout(rig.model, rig, segs, rig.params.motor_lag_s)
+    """The prediction error of ``rig`` on ``log`` (``quadrig fit --check``).
+
+    Each segment's start state is estimated from the past only: the rig is simulated over
+    the :data:`ESTIMATE_WINDOW_S` before the start from a cubic's estimate there, and the
+    offset and drift of each angle's residual over that past (least squares) correct the
+    initial angle and rate; three passes. Then the rig predicts ``horizon_s`` ahead.
+    """
+    segs = make_segments(log, rig, horizon_s, lead_s=ESTIMATE_WINDOW_S)
+    m, T = segs.lead, segs.k * segs.dt
+    A = np.stack([np.ones(m), T * np.arange(1, m + 1)], axis=1)
+    tau = rig.params.motor_lag_s
+    for _ in range(3):
+        sim = rollout(rig.model, rig, segs, tau)
+        r = (segs.measured[:, :m] - sim[:, :m]).transpose(1, 0, 2).reshape(m, -1)
+        coef, *_ = np.linalg.lstsq(A, r, rcond=None)
+        segs.q0 = segs.q0 + coef[0].reshape(len(segs), 3)
+        segs.v0 = segs.v0 + coef[1].reshape(len(segs), 3)
+    sim = rollout(rig.model, rig, segs, tau)
     err = sim[:, -1] - segs.measured[:, -1]
-    return Prediction(horizon_s=segs.horizon_s, segments=len(segs), t0=float(log.t[0]),
-                      t1=float(log.t[-1]), error_rad=err, angles=rig.description.state)
+    t = log.t
+    return Prediction(horizon_s=segs.horizon_s, segments=len(segs), t0=float(t[0]),
+                      t1=float(t[-1]), error_rad=err, angles=rig.description.state)
 
 
 # ------------------------------------------------------------------------ the fit

@@ -166,8 +166,8 @@ def _read_csv(p: Path, kind: str, actuators: tuple[str, ...]) -> Log:
     bad = np.flatnonzero(np.diff(t) <= 0)
     if bad.size:
         i = int(bad[0])
-        raise QuadrigError(f"{p} line {i + 3}: t_s = {t[i + 1]!r} does not increase (the "
-                           f"line before has {t[i]!r})")
+        raise QuadrigError(f"{p} line {i + 3}: t_s = {float(t[i + 1])!r} does not increase "
+                           f"(the line before has {float(t[i])!r})")
     refs = [f"{r}_ref_rad" for r in ANGLE_ROLES]
     have = [r in col for r in refs]
     if any(have) and not all(have):
