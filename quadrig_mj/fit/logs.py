@@ -204,8 +204,9 @@ def _read_mcap(p: Path, kind: str, actuators: tuple[str, ...]) -> Log:
                input_names=names, reference=ref)
 
 
-def write_csv(log: Log) -> str:
-    """A log as CSV text in the column layout :func:`read_log` reads (floats exact)."""
+def write_csv(log: Log, digits: int | None = None) -> str:
+    """A log as CSV text in the column layout :func:`read_log` reads: floats exact, or
+    to ``digits`` significant digits."""
     cols = [TIME_COLUMN] + [f"{r}_rad" for r in ANGLE_ROLES]
     mats = [log.t[:, None], log.angles]
     if log.reference is not None:
@@ -215,5 +216,6 @@ def write_csv(log: Log) -> str:
     mats.append(log.inputs)
     a = np.concatenate(mats, axis=1)
     lines = [",".join(cols)]
-    lines += [",".join(repr(float(v)) for v in row) for row in a]
+    fmt = repr if digits is None else (lambda v: f"{v:.{digits}g}")
+    lines += [",".join(fmt(float(v)) for v in row) for row in a]
     return "\n".join(lines) + "\n"
