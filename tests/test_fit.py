@@ -267,3 +267,21 @@ def test_a_fitted_folder_is_refit_from_its_own_values(tmp_path: Path, clean_log:
     assert kf1.nominal == pytest.approx(kf0.value, rel=1e-5)
     assert abs(kf0.value - kf1.nominal) < 0.01 * kf0.half_width
     assert kf1.value == pytest.approx(kf0.value, abs=0.01 * kf0.half_width)
+
+
+def test_a_quadrig_recording_is_read_as_a_log(tmp_path: Path) -> None:
+    """MCAP: the recorded angles by role and the commands, at the control steps."""
+    from quadrig_mj.recording.reader import load_recording
+
+    out = tmp_path / "run.mcap"
+    assert main(["run", "--controller", "lqr", "--duration", "0.2", "-o", str(out)]) in (0, 1)
+    rec = load_recording(out)
+    log = read_log(out, "rotor-speed", ("motor1", "motor2", "motor3", "motor4"))
+    n = len(rec.t_cmd)
+    assert len(log) == n and log.input_names == ("omega1", "omega2", "omega3", "omega4")
+    np.testing.assert_array_equal(log.inputs, rec.omega_cmd)
+    # recorded (phi, theta, psi) = (roll, pitch, yaw); the log is (yaw, pitch, roll)
+    np.testing.assert_array_equal(log.angles, rec.x[:n, [2, 1, 0]])
+    np.testing.assert_array_equal(log.t, rec.t_cmd)
+    with pytest.raises(QuadrigError, match="4 commands per step; the rig has 3"):
+        read_log(out, "voltage", ("a", "b", "c"))

@@ -27,7 +27,7 @@ from __future__ import annotations
 import math
 import os
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -249,6 +249,8 @@ class Segments:
     inputs: np.ndarray  # the log's commands, clipped (n_log, n_u)
     skipped_stops: int
     clipped_fraction: float
+    #: Share of the logged commands at 0 (motors off, e.g. the courseware's 0 V clip).
+    zero_fraction: float
     #: Samples of each segment before its predicted span (its state estimate's past).
     lead: int = 0
 
@@ -345,7 +347,8 @@ def make_segments(log: Log, rig: VoltageRig, horizon_s: float, lead_s: float = 0
     measured = angles[start[:, None] + np.arange(1, n_all + 1)[None, :]]
     return Segments(log=log, n=n_all, k=k, dt=dt, start=start, q0=q0, v0=v0, ctrl=ctrl,
                     measured=measured, inputs=inputs, skipped_stops=skipped,
-                    clipped_fraction=clipped, lead=lead)
+                    clipped_fraction=clipped, zero_fraction=float(np.mean(inputs == 0)),
+                    lead=lead)
 
 
 def projection(n: int, T: float) -> np.ndarray:
@@ -413,6 +416,23 @@ def rollout(model: mujoco.MjModel, rig: VoltageRig, segs: Segments, tau: float
     return state[:, rows][:, :, 1 + rig.qpos]
 
 
+def refine_states(rig: VoltageRig, segs: Segments, tau: float, m: int, passes: int = 3
+                  ) -> Segments:
+    """``segs`` with each start state corrected by the rig itself: simulated from its
+    estimate, the offset and drift of each angle's residual over the segment's first ``m``
+    samples (least squares) are added to the initial angle and rate; ``passes`` times."""
+    T = segs.k * segs.dt
+    A = np.stack([np.ones(m), T * np.arange(1, m + 1)], axis=1)
+    q0, v0 = segs.q0.copy(), segs.v0.copy()
+    for _ in range(passes):
+        sim = rollout(rig.model, rig, replace(segs, q0=q0, v0=v0), tau)
+        r = (segs.measured[:, :m] - sim[:, :m]).transpose(1, 0, 2).reshape(m, -1)
+        coef, *_ = np.linalg.lstsq(A, r, rcond=None)
+        q0 = q0 + coef[0].reshape(len(segs), 3)
+        v0 = v0 + coef[1].reshape(len(segs), 3)
+    return replace(segs, q0=q0, v0=v0)
+
+
 @dataclass(frozen=True)
 class Prediction:
     """Prediction error of a rig on a log: each segment simulated for ``horizon_s`` from
@@ -441,6 +461,17 @@ class Prediction:
                 f"({per} deg)")
 
 
+def predicted_segments(rig: VoltageRig, log: Log, horizon_s: float
+                       ) -> tuple[Segments, np.ndarray]:
+    """Segments of ``log`` with a lead of :data:`ESTIMATE_WINDOW_S`, each start state
+    estimated from that past (:func:`refine_states`), and the rig's simulation of them
+    (S, lead + n, 3): what :func:`predict` measures and the fit's figures show."""
+    segs = make_segments(log, rig, horizon_s, lead_s=ESTIMATE_WINDOW_S)
+    tau = rig.params.motor_lag_s
+    segs = refine_states(rig, segs, tau, segs.lead)
+    return segs, rollout(rig.model, rig, segs, tau)
+
+
 def predict(rig: VoltageRig, log: Log, horizon_s: float = CHECK_HORIZON_S) -> Prediction:
     """The prediction error of ``rig`` on ``log`` (``quadrig fit --check``).
 
@@ -449,17 +480,7 @@ def predict(rig: VoltageRig, log: Log, horizon_s: float = CHECK_HORIZON_S) -> Pr
     offset and drift of each angle's residual over that past (least squares) correct the
     initial angle and rate; three passes. Then the rig predicts ``horizon_s`` ahead.
     """
-    segs = make_segments(log, rig, horizon_s, lead_s=ESTIMATE_WINDOW_S)
-    m, T = segs.lead, segs.k * segs.dt
-    A = np.stack([np.ones(m), T * np.arange(1, m + 1)], axis=1)
-    tau = rig.params.motor_lag_s
-    for _ in range(3):
-        sim = rollout(rig.model, rig, segs, tau)
-        r = (segs.measured[:, :m] - sim[:, :m]).transpose(1, 0, 2).reshape(m, -1)
-        coef, *_ = np.linalg.lstsq(A, r, rcond=None)
-        segs.q0 = segs.q0 + coef[0].reshape(len(segs), 3)
-        segs.v0 = segs.v0 + coef[1].reshape(len(segs), 3)
-    sim = rollout(rig.model, rig, segs, tau)
+    segs, sim = predicted_segments(rig, log, horizon_s)
     err = sim[:, -1] - segs.measured[:, -1]
     t = log.t
     return Prediction(horizon_s=segs.horizon_s, segments=len(segs), t0=float(t[0]),
@@ -498,8 +519,11 @@ class FitResult:
     residual_rms_after_rad: float
     iterations: int
     evaluations: int
-    sim_before: np.ndarray  # (S, n, 3) segment simulations, unfitted rig
+    #: The figures' segments (a lead of ESTIMATE_WINDOW_S each) and their simulations
+    #: (S, lead + n, 3) by the unfitted and the fitted rig (:func:`predicted_segments`).
+    sim_before: np.ndarray
     sim_after: np.ndarray
+    plot_segments: Segments | None = None
     trace: str = ""
     #: sysid's white-noise interval half-widths (physical units, estimate order), for
     #: comparison with the segment-robust ones used; the projected residual's RMS [rad].
@@ -669,13 +693,16 @@ def fit(rig_ref: str | os.PathLike[str], log: Log, keys: Sequence[str] = DEFAULT
         captured.append(spec)
 
     fitted = load_rig_folder(rig_ref, edit=edit)
-    sim_before = rollout(rig0.model, rig0, segs, rig0.params.motor_lag_s)
-    sim_after = rollout(fitted.model, fitted, segs, fitted.params.motor_lag_s)
+    # The figures: segments of the fit's length, each predicted from its past (--check's
+    # method), by the unfitted and the fitted rig.
+    plot_segs, sim_before = predicted_segments(rig0, log, horizon_s)
+    _, sim_after = predicted_segments(fitted, log, horizon_s)
     out = FitResult(
         rig=fitted, nominal_rig=rig0, spec=captured[-1], estimates=estimates,
         correlation=corr, keys=keys, segments=segs,
-        residual_rms_before_rad=_rms(segs.measured - sim_before),
-        residual_rms_after_rad=_rms(segs.measured - sim_after),
+        residual_rms_before_rad=_rms((plot_segs.measured - sim_before)[:, plot_segs.lead:]),
+        residual_rms_after_rad=_rms((plot_segs.measured - sim_after)[:, plot_segs.lead:]),
+        plot_segments=plot_segs,
         iterations=len(res.extras.get("objective", [])), evaluations=evaluations[0],
         trace=trace.getvalue(), sim_before=sim_before, sim_after=sim_after,
         white_half_widths=white * np.concatenate([p.ref(rig0) for p in free]),

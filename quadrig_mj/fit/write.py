@@ -59,10 +59,14 @@ def _figures(res: FitResult) -> tuple[bytes, bytes]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    segs = res.segments
+    segs = res.plot_segments
+    assert segs is not None
     log = segs.log
     order = [("yaw", "pitch", "roll").index(r) for r in res.rig.description.state]
-    t_seg = segs.times
+    lead = segs.lead
+    t_seg = segs.times[:, lead:]
+    before, after = res.sim_before[:, lead:], res.sim_after[:, lead:]
+    measured = segs.measured[:, lead:]
     out = []
     for kind in ("angles", "residuals"):
         fig, axes = plt.subplots(3, 1, figsize=(10, 7.5), sharex=True)
@@ -71,26 +75,28 @@ def _figures(res: FitResult) -> tuple[bytes, bytes]:
                 ax.plot(log.t, np.degrees(log.angles[:, order[j]]), color="0.3", lw=0.8,
                         label="measured")
                 for s in range(len(segs)):
-                    ax.plot(t_seg[s], np.degrees(res.sim_before[s, :, j]), color="tab:red",
+                    ax.plot(t_seg[s], np.degrees(before[s, :, j]), color="tab:red",
                             lw=0.8, ls="--", label="unfitted rig" if s == 0 else None)
-                    ax.plot(t_seg[s], np.degrees(res.sim_after[s, :, j]), color="tab:blue",
+                    ax.plot(t_seg[s], np.degrees(after[s, :, j]), color="tab:blue",
                             lw=1.0, label="fitted rig" if s == 0 else None)
                 ax.set_ylabel(f"{role} [deg]")
             else:
                 for s in range(len(segs)):
-                    ax.plot(t_seg[s], np.degrees(segs.measured[s, :, j] - res.sim_before[s, :, j]),
+                    ax.plot(t_seg[s], np.degrees(measured[s, :, j] - before[s, :, j]),
                             color="tab:red", lw=0.6, alpha=0.6,
                             label="unfitted rig" if s == 0 else None)
-                    ax.plot(t_seg[s], np.degrees(segs.measured[s, :, j] - res.sim_after[s, :, j]),
+                    ax.plot(t_seg[s], np.degrees(measured[s, :, j] - after[s, :, j]),
                             color="tab:blue", lw=0.8, label="fitted rig" if s == 0 else None)
                 ax.axhline(0.0, color="0.5", lw=0.5)
                 ax.set_ylabel(f"{role} residual [deg]")
             ax.grid(True, lw=0.3)
         axes[0].legend(loc="upper right", fontsize=8)
         axes[-1].set_xlabel("t [s]")
-        title = ("measured angles and each segment simulated from its measured start"
-                 if kind == "angles" else "residual: measured - simulated, per segment")
-        axes[0].set_title(f"{title} ({segs.horizon_s:g} s segments)", fontsize=10)
+        title = ("measured angles, and each segment predicted from its start state"
+                 if kind == "angles" else "residual: measured - predicted, per segment")
+        axes[0].set_title(f"{title} ({segs.horizon_s:g} s segments, each start state "
+                          f"estimated from the {lead * segs.k * segs.dt:g} s before it)",
+                          fontsize=10)
         fig.tight_layout()
         buf = io.BytesIO()
         fig.savefig(buf, format="png", dpi=90, metadata={"Software": None})
@@ -114,7 +120,7 @@ def report_markdown(res: FitResult, rig_text: str, log_text: str, command: str) 
           f"- {len(segs)} segments of {segs.horizon_s:g} s, each simulated from its measured "
           f"start state ({segs.skipped_stops} left out near the stops); "
           f"{100 * segs.clipped_fraction:.1f} % of the logged commands clipped to the "
-          f"actuators' ctrlrange", f"- free: {', '.join(res.keys)}; {res.evaluations} "
+          f"actuators' ctrlrange, {100 * segs.zero_fraction:.1f} % at 0", f"- free: {', '.join(res.keys)}; {res.evaluations} "
           f"rollouts of all segments, {res.iterations} iterations", "",
           "## Fitted parameters (95 % confidence intervals)", "",
           "The interval used is the segment-robust one (clustered by segment, no assumption "
@@ -140,10 +146,12 @@ def report_markdown(res: FitResult, rig_text: str, log_text: str, command: str) 
         md.append(f"| {label} (t = {a.t0:g} to {a.t1:g} s) | {a.horizon_s:g} s | "
                   f"{a.segments} | {math.degrees(a.rms_all_rad):.4f} | "
                   f"{math.degrees(b.rms_all_rad):.4f} |")
-    md += ["", f"Residual of the fit's segments, RMS over all samples: "
-           f"{math.degrees(res.residual_rms_before_rad):.4f} deg unfitted, "
-           f"{math.degrees(res.residual_rms_after_rad):.4f} deg fitted; after projecting out "
-           f"each segment's initial-state error: {math.degrees(res.projected_rms_rad):.4f} deg.",
+    md += ["", f"The figures' segments ({segs.horizon_s:g} s, each predicted from its start "
+           f"state estimated from the 0.1 s before it, as `--check` does), RMS error over all "
+           f"their samples: {math.degrees(res.residual_rms_before_rad):.4f} deg unfitted, "
+           f"{math.degrees(res.residual_rms_after_rad):.4f} deg fitted. The fit's own "
+           f"residual (initial-state error projected out): "
+           f"{math.degrees(res.projected_rms_rad):.4f} deg RMS.",
            "", "![angles](fit_angles.png)", "", "![residuals](fit_residuals.png)", "",
            "## The fitted rig, read back by the loader", "",
            "| quantity | unfitted | fitted |", "|---|---|---|",
