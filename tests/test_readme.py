@@ -14,7 +14,9 @@ README = (REPO / "README.md").read_text()
 def test_readme_starts_with_the_two_commands():
     block = README.split("```sh\n", 1)[1].split("```", 1)[0].splitlines()
     assert block[0].endswith(".venv/bin/quadrig compare")
-    assert block[1].endswith(".venv/bin/python -m pytest -q")  # what .ci/run runs
+    assert ".venv/bin/python -m pytest -q" in block[1]
+    ci = (REPO / ".ci" / "run").read_text().splitlines()
+    assert block[1] in ci  # .ci/run runs the README's test command, word for word
 
 
 def test_readme_python_example_runs_and_prints_both_gain_sets():
