@@ -295,3 +295,31 @@ def test_sigterm_of_tune_stops_its_workers(tmp_path):
         p.stderr.close()
     assert rc == 128 + signal.SIGTERM and err.splitlines() == ["quadrig: terminated"], err
     assert list(tmp_path.iterdir()) == []
+
+
+def test_the_ending_line_is_claimed_once(monkeypatch, capsys):
+    """The main thread and the exit guard race to print the line about the ending signal;
+    whoever claims it first prints it, the other stays quiet (also across threads)."""
+    import threading
+
+    from quadrig_mj.cli import main as cli_main
+
+    monkeypatch.setattr(cli_main, "_reported", False)
+    assert cli_main._signalled(15) == 143
+    assert cli_main._signalled(15) == 143  # a second report prints nothing
+    assert capsys.readouterr().err.count("quadrig: terminated") == 1
+    assert not cli_main._claim_report()  # the guard's turn: already said
+    monkeypatch.setattr(cli_main, "_reported", False)
+    wins: list[bool] = []
+    start = threading.Barrier(8)
+
+    def claim() -> None:
+        start.wait()
+        wins.append(cli_main._claim_report())
+
+    threads = [threading.Thread(target=claim) for _ in range(8)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert sorted(wins) == [False] * 7 + [True]

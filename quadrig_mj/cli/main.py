@@ -83,7 +83,7 @@ def _end_within(seconds: float, code: int) -> None:
         time.sleep(min(0.5, left))
     try:
         sys.stderr.flush()
-        if not _reported:  # the main thread never got to say it: say it here, once
+        if _claim_report():  # the main thread never got to say it: say it here, once
             os.write(2, f"quadrig: {_ending_word(code - 128)}\n".encode())
     finally:
         os._exit(code)
@@ -177,8 +177,22 @@ def main(argv: Sequence[str] | None = None) -> int:
         raise
 
 
-#: Whether this process has printed its one line about the signal that ends it.
+#: Whether this process has claimed its one line about the signal that ends it (the main
+#: thread and the exit guard's thread race for it; :func:`_claim_report`).
 _reported = False
+_report_lock = threading.Lock()
+
+
+def _claim_report() -> bool:
+    """True for the one caller that is to print the line about the ending signal: the
+    claim and the check are one step under a lock, so the main thread and the exit guard
+    never both print it."""
+    global _reported
+    with _report_lock:
+        if _reported:
+            return False
+        _reported = True
+        return True
 
 
 def _ending_word(signum: int) -> str:
@@ -187,9 +201,8 @@ def _ending_word(signum: int) -> str:
 
 def _signalled(signum: int) -> int:
     """Report the end of a command by ``signum``: one line, exit status 128 + signum."""
-    global _reported
-    print(f"quadrig: {_ending_word(signum)}", file=sys.stderr, flush=True)
-    _reported = True
+    if _claim_report():
+        print(f"quadrig: {_ending_word(signum)}", file=sys.stderr, flush=True)
     return 128 + signum
 
 
