@@ -27,6 +27,10 @@ or, without the import, ``gymnasium.make("quadrig_mj.gym_env:quadrig/Rig-v0")`` 
 imports the module named before the colon). No ``gymnasium.envs`` entry point: gymnasium
 1.x no longer loads plugins from it.
 
+``gymnasium.make_vec(ENV_ID, num_envs=N, vectorization_mode="vector_entry_point")`` gives
+the vector environment of :mod:`quadrig_mj.vec_env`: N of these environments stepped in
+one compiled call.
+
 ``info`` of the last step holds ``status`` and ``message`` (the run's verdict, as in
 ``quadrig run``: :mod:`quadrig_mj.sim.verdict`); with a
 baseline, ``info["baseline_action"]`` of ``reset`` and of every other step is the
@@ -79,4 +83,5 @@ class RigGymEnv(gymnasium.Env):
 
 
 if ENV_ID not in gymnasium.registry:
-    gymnasium.register(id=ENV_ID, entry_point="quadrig_mj.gym_env:RigGymEnv")
+    gymnasium.register(id=ENV_ID, entry_point="quadrig_mj.gym_env:RigGymEnv",
+                       vector_entry_point="quadrig_mj.vec_env:RigVectorEnv")

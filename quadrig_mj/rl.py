@@ -73,6 +73,7 @@ import numpy as np
 from quadrig_controllers.base import accepts_ref, as_batch
 from quadrig_mj.errors import QuadrigError
 from quadrig_mj.plant.model import ANGLE_JOINTS, Rig
+from quadrig_mj.sim.envstep import observation_row, omega_of_action_row, reward_row
 from quadrig_mj.sim.hardware import HardwareConfig
 from quadrig_mj.sim.loop import Loop
 from quadrig_mj.sim.scenario import Scenario
@@ -144,6 +145,8 @@ class RigTask:
         #: The baseline's normalized action at the current observation (None without one).
         self.baseline_action: np.ndarray | None = None
         self._baseline_k = -1  # the sample the baseline last saw (one update per sample)
+        self._no_ref = np.zeros(6)
+        self._action_sat = np.zeros(1, dtype=bool)  # the agent's commands: never cut by it
 
     @property
     def control_timestep_s(self) -> float:
@@ -156,16 +159,18 @@ class RigTask:
             a = np.asarray(action, dtype=float)
         except (TypeError, ValueError):
             a = None
-        if a is None or a.shape != (4,) or not np.all(np.isfinite(a)):
+        if a is None or a.shape != (4,) or not np.isfinite(a).all():
             raise QuadrigError(f"action {action!r} must be 4 finite numbers in [-1, 1] "
                                "(one per rotor; 0 = hover)")
         return a
 
     def omega(self, action: Any) -> np.ndarray:
-        """Rotor speeds [rad/s] of a normalized action (clipped to [-1, 1] first)."""
-        a = np.clip(self.check_action(action), -1.0, 1.0)
-        h = self.omega_hover
-        return np.where(a >= 0, h + a * (self.omega_max - h), h + a * (h - self.omega_min))
+        """Rotor speeds [rad/s] of a normalized action (clipped to [-1, 1] first;
+        :func:`~quadrig_mj.sim.envstep.omega_of_action_row`)."""
+        out = np.empty(4)
+        omega_of_action_row(self.check_action(action), self.omega_hover, self.omega_min,
+                            self.omega_max, out)
+        return out
 
     def action(self, omega: Any) -> np.ndarray:
         """The normalized action of rotor speeds [rad/s] (the inverse of :meth:`omega`)."""
@@ -196,16 +201,23 @@ class RigTask:
         loop = self.loop
         if loop is None or loop.done:
             raise QuadrigError("the episode has ended (or never started): call reset()")
-        loop.act(w[None, :], np.zeros(1, dtype=bool))
+        loop.act(w[None, :], self._action_sat)
         obs = self.observe()
-        err = loop.qpos[0, self.rig.angle_qpos] - self._ref_now()[:3]
-        reward = -float(np.linalg.norm(err))
+        reward = reward_row(loop.qpos[0], self.rig.angle_qpos, self._ref_now())
         if not loop.done:
             return obs, reward, False, False
-        early = loop.status[0] in ENDED_EARLY
-        r = loop.result(0)  # the run's verdict (quadrig_mj.sim.verdict)
+        return (obs, reward) + self.finish()
+
+    def finish(self) -> tuple[bool, bool]:
+        """The episode's end, once its loop is done: :attr:`status` and :attr:`message`
+        become the run's verdict (:mod:`quadrig_mj.sim.verdict`); returns ``(terminated,
+        truncated)``: terminated when the run ended early (an angle at its stop, a diverged
+        simulation), else truncated at the time limit."""
+        assert self.loop is not None and self.loop.done
+        early = self.loop.status[0] in ENDED_EARLY
+        r = self.loop.result(0)
         self.status, self.message = r.status, r.message
-        return obs, reward, early, not early
+        return early, not early
 
     def observe(self) -> np.ndarray:
         """What the sensors give now, clipped into :attr:`obs_low`, :attr:`obs_high`."""
@@ -215,8 +227,9 @@ class RigTask:
             self._baseline_k = self.loop.k
             self.baseline_action = (None if self.loop.done
                                     else self.action(self._baseline_omega(t, xs, om)))
-        obs = np.concatenate([xs[0] - self._ref_now(), om[0]]).astype(float)
-        return np.clip(obs, self.obs_low, self.obs_high)
+        obs = np.empty(10)
+        observation_row(xs[0], om[0], self._ref_now(), self.obs_low, self.obs_high, obs)
+        return obs
 
     def _baseline_omega(self, t: float, xs: np.ndarray, om: np.ndarray) -> np.ndarray:
         """The baseline's rotor-speed command [rad/s] at sample ``t``, called as the loop
@@ -232,7 +245,7 @@ class RigTask:
         """The scenario's reference at the loop's current sample (angles, rates): zeros
         for regulation."""
         ref = self.loop.ref if self.loop is not None else None
-        return np.zeros(6) if ref is None else ref[min(self.loop.k, len(ref) - 1), 0]
+        return self._no_ref if ref is None else ref[min(self.loop.k, len(ref) - 1), 0]
 
 
 def make_task(scenario: str | os.PathLike[str] = "nominal", *,

@@ -25,8 +25,11 @@ env_steps_per_s [>= 10,000]
     Steps per second of one gymnasium environment (``quadrig/Rig-v0``, nominal, 10 ms
     control period, hover actions, reset at each episode's end).
 vec_env_vs_engine_limit [>= 0.6]
-    A vector environment of 64 (physics steps/s) over the engine limit: null until one
-    exists (``reasons`` says why a key is null).
+    The gymnasium vector environment of 64 (``quadrig_mj.vec_env``: nominal, 10 ms control
+    period, hover actions, 5 s episodes autoreset, ``nthread`` = cores), physics steps/s,
+    over bare batched stepping of 64 copies of the same rig on the same cores (the engine
+    limit of the sweeps, for this plant). ``raw.vec_env_one_thread_vs_engine_limit``: both
+    on one thread.
 
 Each timing is the best of ``--repeat`` repetitions (the machine may be shared: the
 minimum is the least disturbed). ``--json`` prints one JSON object. Sizes: ``--runs``
@@ -160,6 +163,37 @@ def env_steps_per_s(steps: int, repeat: int) -> float:
                 env.reset()
 
     return steps / best(run, repeat)
+
+
+def vec_env_steps_s(n: int, nthread: int, steps: int, repeat: int) -> float:
+    """The vector environment of ``n`` (nominal, 10 ms control period), hover actions
+    [physics steps/s, counting only the environments that stepped: an autoreset step does
+    no physics]."""
+    from quadrig_mj.vec_env import RigVectorEnv
+
+    env = RigVectorEnv(n, nthread=nthread)
+    env.reset(seed=0)
+    a = np.zeros((n, 4))
+    sub = env.tasks[0].scenario.substeps(env.tasks[0].rig.model.opt.timestep)
+    done = np.zeros(n, dtype=bool)
+    stepped = [0]
+
+    def run() -> None:
+        nonlocal done
+        for _ in range(steps):
+            stepped[0] += n - int(done.sum())
+            _, _, term, trunc, _ = env.step(a)
+            done = term | trunc
+
+    run()  # warm: every environment through one autoreset
+    best_rate = 0.0
+    for _ in range(repeat):
+        stepped[0] = 0
+        t0 = time.perf_counter()
+        run()
+        best_rate = max(best_rate, stepped[0] * sub / (time.perf_counter() - t0))
+    env.close()
+    return best_rate
 
 
 def plants_of(jobs: list[sweep.Job]) -> list[Any]:
@@ -307,8 +341,14 @@ def main(argv: list[str] | None = None) -> int:
     if ivp.get("speedup") is None:
         reasons["speedup_vs_solve_ivp"] = "no solve_ivp tolerance matched MuJoCo's error"
     ratios["env_steps_per_s"] = env_steps_per_s(200 if args.quick else 3000, args.repeat)
-    ratios["vec_env_vs_engine_limit"] = None
-    reasons["vec_env_vs_engine_limit"] = "no vector environment yet (issue 16, item 5)"
+    vec_n, vec_steps = (8, 50) if args.quick else (64, 600)
+    vec_limit = raw["vec_env_engine_limit_steps_s"] = engine_limit_steps_s(
+        [rig] * vec_n, cores, 100 if args.quick else 1000, args.repeat)
+    vec = raw["vec_env_steps_s"] = vec_env_steps_s(vec_n, cores, vec_steps, args.repeat)
+    ratios["vec_env_vs_engine_limit"] = vec / vec_limit
+    raw["vec_env_one_thread_vs_engine_limit"] = (
+        vec_env_steps_s(vec_n, 1, vec_steps, args.repeat)
+        / engine_limit_steps_s([rig] * vec_n, 1, 100 if args.quick else 1000, args.repeat))
     engine.shutdown_pool()
     goals = {}
     for k, (op, g) in GOALS.items():

@@ -9,7 +9,9 @@ their addresses (``MjModel._address``, ``MjData._address``).
 
 ``d->time`` has no array view in the Python bindings; :func:`time_offset` finds its byte
 offset inside ``mjData`` once (by writing two distinct times through the bindings and
-looking for them), and :func:`data_time` reads it in a kernel.
+looking for them), and :func:`data_time` reads it in a kernel. :func:`f64_vector` and
+:func:`f64_matrix` view a data's float64 buffers (``MjData.qpos.ctypes.data`` and the like)
+inside a kernel, so one compiled call can step many ``MjData``.
 """
 
 from __future__ import annotations
@@ -69,6 +71,31 @@ def _load_f64(typingctx, addr):  # type: ignore[no-untyped-def]
         return builder.load(p)
 
     return sig, codegen
+
+
+@intrinsic
+def _f64_ptr(typingctx, addr):  # type: ignore[no-untyped-def]
+    """The address ``addr`` (int64) as a pointer to float64."""
+    sig = types.CPointer(types.float64)(types.int64)
+
+    def codegen(context, builder, signature, args):  # type: ignore[no-untyped-def]
+        return builder.inttoptr(args[0], ir.DoubleType().as_pointer())
+
+    return sig, codegen
+
+
+@numba.njit(cache=True)
+def f64_vector(addr: int, n: int):  # type: ignore[no-untyped-def]
+    """The ``n`` float64 values at address ``addr`` as an array (a view: the caller keeps
+    the buffer alive)."""
+    return numba.carray(_f64_ptr(addr), n)
+
+
+@numba.njit(cache=True)
+def f64_matrix(addr: int, rows: int, cols: int):  # type: ignore[no-untyped-def]
+    """The ``rows`` x ``cols`` float64 values (C order) at address ``addr`` as an array
+    (a view)."""
+    return numba.carray(_f64_ptr(addr), (rows, cols))
 
 
 @numba.njit(cache=True)

@@ -214,6 +214,101 @@ def physics_sample(m_addr: int, d_addr: int, qvel: np.ndarray, ctrl: np.ndarray,
 
 
 @numba.njit(cache=True, nogil=True)
+def sample_in(k: int, period_s: float, qpos: np.ndarray, qvel: np.ndarray, iq: np.ndarray,
+              iv: np.ndarray, iprop: np.ndarray, c: int, fault_k: np.ndarray,
+              fault_scale: np.ndarray, fault_frozen: np.ndarray, fault_torque: np.ndarray,
+              scale: np.ndarray, frozen: np.ndarray, xfrc: np.ndarray, frame_body: int,
+              record: bool, x_out: np.ndarray, om_out: np.ndarray, ideal_sensing: bool,
+              has_frozen: bool, sent: np.ndarray, prev: np.ndarray, rates: np.ndarray,
+              angle_noise: np.ndarray, has_angle_noise: bool, q: float, alpha: float,
+              estimated: bool, rotor_noise: np.ndarray, has_rotor_noise: bool,
+              commanded: bool, x: np.ndarray, om: np.ndarray, xs: np.ndarray,
+              oms: np.ndarray) -> int:
+    """The first half of sample ``k`` of one run, as :meth:`~quadrig_mj.sim.loop.Loop.observe`
+    does it: the faults due (from the table's entry ``c`` on: thrust shares into ``scale``,
+    frozen encoders into ``frozen``, frame torque into ``xfrc``), the true state into ``x``
+    (6,), ``om`` (4,) (and, if ``record``, into row k of ``x_out``, ``om_out``), then what the
+    sensors give (:func:`~quadrig_mj.sim.hardware.sense_row`; estimator state ``prev``,
+    ``rates`` updated) into ``xs``, ``oms``. Returns the next entry of the fault table."""
+    while c < fault_k.shape[0] and fault_k[c] == k:
+        scale[:] = fault_scale[c]
+        frozen[:] = fault_frozen[c]
+        for j in range(3):
+            xfrc[frame_body, 3 + j] = fault_torque[c, j]
+        c += 1
+    for j in range(3):
+        x[j] = qpos[iq[j]]
+        x[3 + j] = qvel[iv[j]]
+    for j in range(4):
+        om[j] = qvel[iprop[j]]
+    if record:
+        x_out[k] = x
+        om_out[k] = om
+    if ideal_sensing:
+        xs[:] = x
+        oms[:] = om
+    else:
+        hardware.sense_row(x, om, sent, frozen, has_frozen, prev, rates,
+                           angle_noise[k + 1], has_angle_noise, q, alpha, estimated,
+                           rotor_noise[k if has_rotor_noise else 0], has_rotor_noise,
+                           commanded, period_s, xs, oms)
+        prev[:] = xs[:3]
+        rates[:] = xs[3:]
+    return c
+
+
+@numba.njit(cache=True, nogil=True)
+def sample_out(k: int, w: np.ndarray, cut: bool, m_addr: int, d_addr: int, t_off: int,
+               qpos: np.ndarray, qvel: np.ndarray, ctrl: np.ndarray, iq: np.ndarray,
+               iv: np.ndarray, iprop: np.ndarray, imotor: np.ndarray, iaero: np.ndarray,
+               substeps: int, period_s: float, n_steps: int, eps_t: float, lo: np.ndarray,
+               hi: np.ndarray, hold: bool, sat_limit: float, ff: float, w_lo: float,
+               w_hi: float, leveled: bool, level_step: float, delay: int,
+               sent_hist: np.ndarray, omega0: np.ndarray, sent: np.ndarray,
+               applied: np.ndarray, scale: np.ndarray, n_sat: float, cmd_out: np.ndarray,
+               sat_out: np.ndarray, keep_full: bool, sent_out: np.ndarray,
+               x_out: np.ndarray, om_out: np.ndarray,
+               bad_w: np.ndarray) -> tuple[int, float]:
+    """The second half of sample ``k`` of one run, as :meth:`~quadrig_mj.sim.loop.Loop.act`
+    does it, from the rotor-speed commands ``w`` (4,) (``cut``: the controller's own limits
+    cut them): the command check, the board (:func:`~quadrig_mj.sim.hardware.quantize_row`,
+    :func:`~quadrig_mj.sim.hardware.delay_row`; what the motors get into ``sent``), the
+    speed servos, the rotor law and physics (:func:`physics_sample`, thrust shares
+    ``scale``) and the classification of the new state
+    (:func:`~quadrig_mj.sim.kernels.classify_row`; a run that ends gets its final row in
+    ``x_out``, ``om_out``, NaN when diverged). Returns the code (a bad command: copied into
+    ``bad_w``, code :data:`~quadrig_mj.sim.kernels.BAD_COMMAND`) and the consecutive cut
+    commands."""
+    if not kernels.command_ok(w):
+        bad_w[:] = w
+        return kernels.BAD_COMMAND, n_sat
+    clipped = hardware.quantize_row(w, w_lo, w_hi, leveled, level_step, applied)
+    hardware.delay_row(k, applied, sent_hist, delay, omega0, sent)
+    cmd_out[k] = applied
+    sat = cut or clipped
+    sat_out[k] = sat
+    if keep_full:
+        sent_out[k] = sent
+    for j in range(4):
+        ctrl[imotor[j]] = motor_ctrl_value(sent[j], ff)
+    physics_sample(m_addr, d_addr, qvel, ctrl, iprop, iaero, scale, substeps)
+    code, n_sat = kernels.classify_row(k, mjc.data_time(d_addr, t_off), period_s, eps_t,
+                                       qpos, qvel, iq, lo, hi, hold, n_sat, sat,
+                                       sat_limit, n_steps)
+    if code != kernels.RUNNING:
+        if code == kernels.RESET or code == kernels.HUGE:
+            x_out[k + 1] = np.nan
+            om_out[k + 1] = np.nan
+        else:
+            for j in range(3):
+                x_out[k + 1, j] = qpos[iq[j]]
+                x_out[k + 1, 3 + j] = qvel[iv[j]]
+            for j in range(4):
+                om_out[k + 1, j] = qvel[iprop[j]]
+    return code, n_sat
+
+
+@numba.njit(cache=True, nogil=True)
 def run_one(m_addr: int, d_addr: int, t_off: int, qpos: np.ndarray, qvel: np.ndarray,
             ctrl: np.ndarray, iq: np.ndarray, iv: np.ndarray, iprop: np.ndarray,
             imotor: np.ndarray, iaero: np.ndarray, substeps: int, period_s: float,
@@ -232,19 +327,18 @@ def run_one(m_addr: int, d_addr: int, t_off: int, qpos: np.ndarray, qvel: np.nda
             info_out: np.ndarray, keep_full: bool, xs_out: np.ndarray, oms_out: np.ndarray,
             sent_out: np.ndarray, bad_w: np.ndarray) -> tuple[int, int, float]:
     """One run from sample 0 to its end on the ``MjData`` at ``d_addr`` (``qpos``, ``qvel``,
-    ``ctrl``: its arrays), in the per-sample loop's order: state, sensors
-    (:func:`~quadrig_mj.sim.hardware.sense_row`; estimator state ``prev``, ``rates``),
-    controller (:func:`control_row`), board (:func:`~quadrig_mj.sim.hardware.quantize_row`,
-    :func:`~quadrig_mj.sim.hardware.delay_row`), rotor law and physics
-    (:func:`physics_sample`), classification. Histories into ``x_out`` (N + 1, 6),
-    ``om_out`` (N + 1, 4), ``cmd_out`` (N, 4), ``sat_out`` (N,), ``info_out`` (N, columns)
-    and, with ``keep_full``, ``xs_out``, ``oms_out`` (what was sensed), ``sent_out`` (what
-    the motors got). Faults: from sample ``fault_k[c]`` on, the thrust shares
-    ``fault_scale[c]``, frozen encoders ``fault_frozen[c]`` and frame torque
+    ``ctrl``: its arrays), in the per-sample loop's order: :func:`sample_in` (faults, state,
+    sensors; estimator state ``prev``, ``rates``), the controller (:func:`control_row`),
+    :func:`sample_out` (board, rotor law and physics, classification). Histories into
+    ``x_out`` (N + 1, 6), ``om_out`` (N + 1, 4), ``cmd_out`` (N, 4), ``sat_out`` (N,),
+    ``info_out`` (N, columns) and, with ``keep_full``, ``xs_out``, ``oms_out`` (what was
+    sensed), ``sent_out`` (what the motors got). Faults: from sample ``fault_k[c]`` on, the
+    thrust shares ``fault_scale[c]``, frozen encoders ``fault_frozen[c]`` and frame torque
     ``fault_torque[c]`` [N m] (into ``xfrc``, the data's ``xfrc_applied``, of body
-    ``frame_body``), the table :class:`~quadrig_mj.sim.faults.FaultPlan` gives. Returns the :func:`~quadrig_mj.sim.kernels.classify_row` code that
-    ended the run, the control steps run and the consecutive cut commands at the end (a bad
-    command is copied into ``bad_w``)."""
+    ``frame_body``), the table :class:`~quadrig_mj.sim.faults.FaultPlan` gives. Returns the
+    :func:`~quadrig_mj.sim.kernels.classify_row` code that ended the run, the control steps
+    run and the consecutive cut commands at the end (a bad command is copied into
+    ``bad_w``)."""
     x = np.empty(6)
     om = np.empty(4)
     xs = np.empty(6)
@@ -260,29 +354,11 @@ def run_one(m_addr: int, d_addr: int, t_off: int, qpos: np.ndarray, qvel: np.nda
     c = 0
     for k in range(n_steps):
         t = k * period_s
-        while c < fault_k.shape[0] and fault_k[c] == k:
-            scale[:] = fault_scale[c]
-            frozen[:] = fault_frozen[c]
-            for j in range(3):
-                xfrc[frame_body, 3 + j] = fault_torque[c, j]
-            c += 1
-        for j in range(3):
-            x[j] = qpos[iq[j]]
-            x[3 + j] = qvel[iv[j]]
-        for j in range(4):
-            om[j] = qvel[iprop[j]]
-        x_out[k] = x
-        om_out[k] = om
-        if ideal_sensing:
-            xs[:] = x
-            oms[:] = om
-        else:
-            hardware.sense_row(x, om, sent, frozen, has_frozen, prev, rates,
-                               angle_noise[k + 1], has_angle_noise, q, alpha, estimated,
-                               rotor_noise[k if has_rotor_noise else 0], has_rotor_noise,
-                               commanded, period_s, xs, oms)
-            prev[:] = xs[:3]
-            rates[:] = xs[3:]
+        c = sample_in(k, period_s, qpos, qvel, iq, iv, iprop, c, fault_k, fault_scale,
+                      fault_frozen, fault_torque, scale, frozen, xfrc, frame_body, True,
+                      x_out, om_out, ideal_sensing, has_frozen, sent, prev, rates,
+                      angle_noise, has_angle_noise, q, alpha, estimated, rotor_noise,
+                      has_rotor_noise, commanded, x, om, xs, oms)
         if keep_full:
             xs_out[k] = xs
             oms_out[k] = oms
@@ -294,37 +370,20 @@ def run_one(m_addr: int, d_addr: int, t_off: int, qpos: np.ndarray, qvel: np.nda
             e[:] = xs
         cut = control_row(kind, K, T, M1, M2, fp, state, S1, S2, t, xs, r, e, oms, w,
                           info_out[k])
-        if not kernels.command_ok(w):
-            bad_w[:] = w
-            return kernels.BAD_COMMAND, k, n_sat
-        clipped = hardware.quantize_row(w, w_lo, w_hi, leveled, level_step, applied)
-        hardware.delay_row(k, applied, sent_hist, delay, omega0, sent)
-        cmd_out[k] = applied
-        sat = cut or clipped
-        sat_out[k] = sat
-        if keep_full:
-            sent_out[k] = sent
-        for j in range(4):
-            ctrl[imotor[j]] = motor_ctrl_value(sent[j], ff)
-        physics_sample(m_addr, d_addr, qvel, ctrl, iprop, iaero, scale, substeps)
-        code, n_sat = kernels.classify_row(k, mjc.data_time(d_addr, t_off), period_s, eps_t,
-                                           qpos, qvel, iq, lo, hi, hold, n_sat, sat,
-                                           sat_limit, n_steps)
+        code, n_sat = sample_out(k, w, cut, m_addr, d_addr, t_off, qpos, qvel, ctrl, iq, iv,
+                                 iprop, imotor, iaero, substeps, period_s, n_steps, eps_t,
+                                 lo, hi, hold, sat_limit, ff, w_lo, w_hi, leveled,
+                                 level_step, delay, sent_hist, omega0, sent, applied, scale,
+                                 n_sat, cmd_out, sat_out, keep_full, sent_out, x_out, om_out,
+                                 bad_w)
+        if code == kernels.BAD_COMMAND:
+            return code, k, n_sat
         if code != kernels.RUNNING:
-            if code == kernels.RESET or code == kernels.HUGE:
-                x_out[k + 1] = np.nan
-                om_out[k + 1] = np.nan
-            else:
-                for j in range(3):
-                    x_out[k + 1, j] = qpos[iq[j]]
-                    x_out[k + 1, 3 + j] = qvel[iv[j]]
-                for j in range(4):
-                    om_out[k + 1, j] = qvel[iprop[j]]
             return code, k + 1, n_sat
     return kernels.END, n_steps, n_sat
 
 
-def _fault_table(loop: Any) -> list[tuple[np.ndarray, ...]]:
+def fault_table(loop: Any) -> list[tuple[np.ndarray, ...]]:
     """Per run: the samples at which its faults change and, from each on, its thrust
     shares, frozen encoders, frame torque and number of fault events -- the loop's own
     :class:`~quadrig_mj.sim.faults.FaultPlan` applied ahead, sample by sample, as the
@@ -387,11 +446,27 @@ def covers(scenarios: Sequence[Scenario], controllers: Sequence[Any],
     observers (they need every sample)."""
     if observed:
         return False
-    for sc, c in zip(scenarios, controllers):
-        if (sc.plant_model == SEED_EQUATIONS or sc.hardware.freeze_guard
-                or type(c) not in KINDS):
-            return False
-    return True
+    return all(covers_scenario(sc) and type(c) in KINDS
+               for sc, c in zip(scenarios, controllers))
+
+
+def covers_scenario(sc: Scenario) -> bool:
+    """Whether the compiled kernels step this scenario's plant, sensors and board (the
+    MuJoCo plant, no freeze guard)."""
+    return sc.plant_model != SEED_EQUATIONS and not sc.hardware.freeze_guard
+
+
+def end_run(loop: Any, i: int, code: int, n_done: int, n_sat: float,
+            bad: np.ndarray) -> None:
+    """End run ``i`` of ``loop`` (its histories filled up to ``n_done`` control steps) as
+    the compiled kernels ended it: with ``code`` after ``n_done`` steps and ``n_sat``
+    consecutive cut commands (a bad command ``bad``)."""
+    if code == kernels.BAD_COMMAND:
+        st, msg = kernels.bad_command(bad, n_done * loop.period_s)
+    else:
+        st, msg = kernels.end_status(code, n_done * loop.period_s, loop.x[n_done, i, :3],
+                                     n_sat, loop.period_s, loop.scenarios[i].max_saturation_s)
+    loop._end(i, n_done, st, msg)
 
 
 def run_compiled(loop: Any, controllers: Sequence[Any], nthread: int = 1) -> None:
@@ -411,7 +486,7 @@ def run_compiled(loop: Any, controllers: Sequence[Any], nthread: int = 1) -> Non
 
     sens, act = loop.sensors, loop.actuators
     full = loop.keep_full
-    table = _fault_table(loop)
+    table = fault_table(loop)
     # with a dropout the sensors always run (an ideal rate keeps its last value)
     ideal = bool(sens.ideal) and loop.faults.frozen is None
     z4, z6 = np.zeros((1, 4)), np.zeros((1, 6))
@@ -453,12 +528,7 @@ def run_compiled(loop: Any, controllers: Sequence[Any], nthread: int = 1) -> Non
     else:
         outs = [one(i) for i in ids]
     for i, (code, n_done, n_sat, bad) in enumerate(outs):
-        if code == kernels.BAD_COMMAND:
-            st, msg = kernels.bad_command(bad, n_done * loop.period_s)
-        else:
-            st, msg = kernels.end_status(code, n_done * loop.period_s, loop.x[n_done, i, :3], n_sat,
-                                 loop.period_s, loop.scenarios[i].max_saturation_s)
-        loop._end(i, n_done, st, msg)
+        end_run(loop, i, code, n_done, n_sat, bad)
         # the events of the samples the run observed (the last one too if its command failed)
         seen = n_done if code == kernels.BAD_COMMAND else n_done - 1
         ks, counts = table[i][0], table[i][4]
