@@ -73,7 +73,8 @@ import numpy as np
 from quadrig_controllers.base import accepts_ref, as_batch
 from quadrig_mj.errors import QuadrigError
 from quadrig_mj.plant.model import ANGLE_JOINTS, Rig
-from quadrig_mj.sim.envstep import observation_row, omega_of_action_row, reward_row
+from quadrig_mj.sim.envstep import (all_finite, observation_row, omega_of_action_row,
+                                     reward_row)
 from quadrig_mj.sim.hardware import HardwareConfig
 from quadrig_mj.sim.loop import Loop
 from quadrig_mj.sim.scenario import Scenario
@@ -155,11 +156,14 @@ class RigTask:
     # ------------------------------------------------------------------ actions
     def check_action(self, action: Any) -> np.ndarray:
         """The action as a (4,) float array, or :class:`QuadrigError` (non-finite, shape)."""
-        try:
-            a = np.asarray(action, dtype=float)
-        except (TypeError, ValueError):
-            a = None
-        if a is None or a.shape != (4,) or not np.isfinite(a).all():
+        if type(action) is np.ndarray and action.dtype == np.float64:
+            a = action  # the usual case, without a copy
+        else:
+            try:
+                a = np.asarray(action, dtype=float)
+            except (TypeError, ValueError):
+                a = None
+        if a is None or a.shape != (4,) or not all_finite(a):
             raise QuadrigError(f"action {action!r} must be 4 finite numbers in [-1, 1] "
                                "(one per rotor; 0 = hover)")
         return a

@@ -28,6 +28,15 @@ from quadrig_mj.sim.wholerun import sample_in, sample_out
 
 
 @numba.njit(cache=True)
+def all_finite(a: np.ndarray) -> bool:
+    """Whether every value of the 1-D array ``a`` is finite (an action's check)."""
+    for v in a:
+        if not math.isfinite(v):
+            return False
+    return True
+
+
+@numba.njit(cache=True)
 def omega_of_action_row(a: np.ndarray, hover: float, lo: float, hi: float,
                         out: np.ndarray) -> None:
     """Rotor speeds [rad/s] of one normalized action ``a`` (4,) into ``out``: each value

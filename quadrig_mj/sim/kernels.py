@@ -67,13 +67,16 @@ def classify_row(k: int, time: float, period_s: float, eps_t: float, qpos: np.nd
 def classify_rows(k: int, time: np.ndarray, period_s: float, eps_t: float, qpos: np.ndarray,
                   qvel: np.ndarray, iq: np.ndarray, lo: np.ndarray, hi: np.ndarray,
                   hold: np.ndarray, n_sat: np.ndarray, sat: np.ndarray,
-                  sat_limit: np.ndarray, n_steps: np.ndarray, code: np.ndarray) -> None:
+                  sat_limit: np.ndarray, n_steps: np.ndarray, code: np.ndarray) -> bool:
     """:func:`classify_row` for every row (N runs): codes into ``code`` (N,), ``n_sat``
-    (N,) updated in place."""
+    (N,) updated in place; returns whether some row's code is not ``RUNNING``."""
+    ended = False
     for i in range(qpos.shape[0]):
         code[i], n_sat[i] = classify_row(k, time[i], period_s, eps_t, qpos[i], qvel[i], iq,
                                          lo[i], hi[i], hold[i], n_sat[i], sat[i],
                                          sat_limit[i], n_steps[i])
+        ended |= code[i] != RUNNING
+    return ended
 
 
 @numba.njit(cache=True)

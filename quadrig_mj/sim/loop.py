@@ -641,11 +641,10 @@ class Loop:
         t_next = (k + 1) * self.period_s
         q, v = self.qpos, self.qvel
         code = self._code
-        kernels.classify_rows(k, np.asarray(self.engine.times(), dtype=float), self.period_s,
-                              self.eps_t, q, v, self.iq, self.lo, self.hi, self.hold,
-                              self._n_sat, np.asarray(sat, dtype=bool), self.sat_limit,
-                              self.n_steps, code)
-        if not code.any():
+        if not kernels.classify_rows(k, np.asarray(self.engine.times(), dtype=float),
+                                     self.period_s, self.eps_t, q, v, self.iq, self.lo, self.hi,
+                                     self.hold, self._n_sat, np.asarray(sat, dtype=bool),
+                                     self.sat_limit, self.n_steps, code):
             return
         for i in self._ids[self.active & (code != kernels.RUNNING)]:
             st, msg = kernels.end_status(int(code[i]), t_next, q[i, self.iq], self._n_sat[i],
@@ -668,7 +667,7 @@ class Loop:
 
     @property
     def done(self) -> bool:
-        return not self.active.any()
+        return not (self._all_active or self.active.any())
 
     def result(self, i: int, controller: str = "?",
                info: dict[str, np.ndarray] | None = None) -> Result:
