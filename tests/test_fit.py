@@ -285,3 +285,20 @@ def test_a_quadrig_recording_is_read_as_a_log(tmp_path: Path) -> None:
     np.testing.assert_array_equal(log.t, rec.t_cmd)
     with pytest.raises(QuadrigError, match="4 commands per step; the rig has 3"):
         read_log(out, "voltage", ("a", "b", "c"))
+
+
+@pytest.mark.slow
+def test_every_parameter_at_once_on_a_clean_log_with_friction() -> None:
+    """All seven (friction and the inertias with their prior too): 13 values, ~15 s."""
+    truth = dataclasses.replace(TRUTH, friction=(0.002, 0.002, 0.002))
+    log = closed_loop_log(truth, duration_s=6.0, quantize=False)
+    res = core.fit("hover", log, PARAM_KEYS)
+    keys = tuple(k for k in PARAM_KEYS if k != "inertia")
+    ratio = _within(res, truth, keys)
+    assert max(ratio.values()) < 1.0, ratio
+    # the inertias: the truth's are the unfitted rig's (armature 0) -> within intervals
+    for e in (e for e in res.estimates if e.key == "inertia"):
+        assert abs(e.value) < e.half_width, e
+    fitted = res.rig
+    assert fitted.model.na == 4 and fitted.params.frictionloss == pytest.approx(
+        truth.friction, rel=0.02)
