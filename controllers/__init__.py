@@ -32,11 +32,17 @@ from typing import TYPE_CHECKING, Any
 
 from quadrig_mj.errors import QuadrigError
 
+#: The input kinds of the built-ins (quadrig_mj.plant.params.ROTOR_SPEED and
+#: quadrig_mj.plant.voltage.VOLTAGE, checked equal by tests/test_rigs.py; not imported
+#: here, so listing names imports no numpy).
+ROTOR_SPEED_KIND, VOLTAGE_KIND = "rotor-speed", "voltage"
+
 if TYPE_CHECKING:
     from quadrig_mj.plant.analytic import LumpedParams
 
 #: Built-in name -> ``module:Class``; the seed's four in the order its tables list them,
-#: then the PID. Listing names imports nothing (``quadrig --help`` stays fast).
+#: then the PID, then the Quanser Hover courseware's LQR (voltage rigs only). Listing
+#: names imports nothing (``quadrig --help`` stays fast).
 BUILTIN = {
     "lqr": "quadrig_controllers.lqr:LQRController",
     "gain-scheduled": "quadrig_controllers.gain_scheduled:GainScheduledController",
@@ -44,9 +50,14 @@ BUILTIN = {
         "quadrig_controllers.feedback_linearization:FeedbackLinearizationController",
     "sliding-mode": "quadrig_controllers.sliding_mode:SlidingModeController",
     "pid": "quadrig_controllers.pid:PIDController",
+    "courseware-lqr": "quadrig_controllers.courseware_lqr:CoursewareLQRController",
 }
-#: Built-in names.
-NAMES = tuple(BUILTIN)
+#: Built-ins written for voltage-input rigs only (docs/rigs.md): registered in
+#: :data:`BUILTIN`, listed by :func:`names`, but not in :data:`NAMES`.
+VOLTAGE_NAMES = ("courseware-lqr",)
+#: The built-in names of the seed's rig (its four and the PID; ``quadrig compare`` runs
+#: these).
+NAMES = tuple(n for n in BUILTIN if n not in VOLTAGE_NAMES)
 #: Entry-point group that plug-in distributions register their controllers under.
 ENTRY_POINT_GROUP = "quadrig.controllers"
 
@@ -54,7 +65,8 @@ ENTRY_POINT_GROUP = "quadrig.controllers"
 _LAZY = {"BatchCommand": ".base", "Command": ".base", "Controller": ".base",
          "PerRun": ".base", "ScalarController": ".base", "as_batch": ".base"}
 
-__all__ = ["BUILTIN", "CLASSES", "ENTRY_POINT_GROUP", "NAMES", "BatchCommand", "Command",
+__all__ = ["BUILTIN", "CLASSES", "ENTRY_POINT_GROUP", "NAMES", "VOLTAGE_NAMES", "all_names", "names_for",
+           "BatchCommand", "Command",
            "Controller", "PerRun", "ScalarController", "as_batch", "describe", "gains_key",
            "is_spec", "make", "names", "plugin_names", "resolve"]
 
@@ -79,17 +91,36 @@ def plugin_names() -> tuple[str, ...]:
     """Names of the installed entry points (group ``quadrig.controllers``), sorted; a name
     that shadows a built-in is left out. Nothing is imported."""
     seen = {ep.name for ep in entry_points(group=ENTRY_POINT_GROUP)}
-    return tuple(sorted(seen - set(NAMES)))
+    return tuple(sorted(seen - set(BUILTIN)))
 
 
 def names() -> tuple[str, ...]:
-    """Every registered name: the built-ins, then the entry points."""
+    """The registered names for the seed's (rotor-speed) rigs: the built-ins of
+    :data:`NAMES`, then the entry points (:func:`all_names` adds the voltage built-ins)."""
     return NAMES + plugin_names()
+
+
+def all_names() -> tuple[str, ...]:
+    """Every registered name: every built-in, then the entry points."""
+    return tuple(BUILTIN) + plugin_names()
+
+
+def names_for(kind: str = ROTOR_SPEED_KIND) -> tuple[str, ...]:
+    """The registered names that run on a rig of input kind ``kind`` (``"all"`` of
+    ``quadrig sweep``): the built-ins written for it, then (on rotor-speed rigs, which
+    plug-ins are written for) the entry points."""
+    if kind == ROTOR_SPEED_KIND:
+        return names()
+    return tuple(n for n in BUILTIN if _kind_of(n) == kind)
+
+
+def _kind_of(name: str) -> str:
+    return VOLTAGE_KIND if name in VOLTAGE_NAMES else ROTOR_SPEED_KIND
 
 
 def is_spec(name: str) -> bool:
     """Whether ``name`` is a ``module:Class`` or ``file.py:Class`` reference."""
-    return isinstance(name, str) and ":" in name and name not in NAMES
+    return isinstance(name, str) and ":" in name and name not in BUILTIN
 
 
 def _load_spec(spec: str) -> Any:
@@ -143,7 +174,7 @@ def resolve(name: str) -> type:
     """
     if not isinstance(name, str) or not name:
         raise QuadrigError(f"controller name {name!r} must be a non-empty string (known: "
-                           f"{', '.join(names())})")
+                           f"{', '.join(all_names())})")
     if name in BUILTIN:
         return _builtin(name)
     if is_spec(name):
@@ -156,7 +187,7 @@ def resolve(name: str) -> type:
                 raise QuadrigError(f"controller {name!r}: loading entry point {ep.value} "
                                    f"failed: {type(e).__name__}: {e}") from None
             return _checked_class(name, obj)
-    raise QuadrigError(f"unknown controller '{name}' (known: {', '.join(names())}; or "
+    raise QuadrigError(f"unknown controller '{name}' (known: {', '.join(all_names())}; or "
                        "module:Class, file.py:Class)")
 
 
@@ -199,6 +230,11 @@ def make(name: str, model: "LumpedParams", config: Mapping[str, Any] | None = No
     Raises :class:`QuadrigError` for an unknown name or a bad configuration.
     """
     cls = resolve(name)
+    want = getattr(cls, "input_kind", ROTOR_SPEED_KIND)
+    have = getattr(model, "input_kind", ROTOR_SPEED_KIND)
+    if want != have:
+        raise QuadrigError(f"controller {name} is written for {want} rigs; this rig's input is "
+                           f"{have} (docs/rigs.md)")
     try:
         return cls(model, config)
     except QuadrigError:

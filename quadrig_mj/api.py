@@ -19,6 +19,7 @@ Every function raises :class:`quadrig_mj.QuadrigError` (one line) on bad input.
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -31,6 +32,7 @@ from quadrig_mj.sim.loop import Observer, Result, run_batch
 from quadrig_mj.sim.metrics import Metrics, compute
 from quadrig_mj.sim.verdict import passed
 from quadrig_mj.sim.reference import Reference, parse_steps  # noqa: F401
+from quadrig_mj.sim.scenario import operating_input
 from quadrig_mj.sim.scenarios import ScenarioSpec, controllers_model, load_scenario as _load
 from quadrig_mj.studies.tuning import (GAINS, GainSet, Gains, controller_config,  # noqa: F401
                                       gain_set, make_controller)
@@ -38,11 +40,15 @@ from quadrig_mj.studies.tuning import (GAINS, GainSet, Gains, controller_config,
 def load_scenario(name_or_path: str | Path = "nominal", *,
                   initial_angles_rad: Sequence[float] | None = None,
                   duration_s: float | None = None,
-                  reference: Reference | None = None) -> ScenarioSpec:
-    """A built-in scenario or a TOML file, optionally with another initial attitude [rad]
-    (phi, theta, psi), horizon [s] or :class:`~quadrig_mj.sim.reference.Reference` (which
-    replaces the file's ``[reference]``; e.g. ``parse_steps(["psi=0.5@1"])``)."""
-    spec = _load(name_or_path)
+                  reference: Reference | None = None,
+                  rig: str | Path | None = None) -> ScenarioSpec:
+    """A built-in scenario or a TOML file, optionally on another rig (``"seed"``,
+    ``"hover"`` or a rig folder: docs/rigs.md; a scenario file that names its rig takes
+    only that one) and with another initial attitude [rad] (the rig's three state angles:
+    phi, theta, psi on the seed's rig), horizon [s] or
+    :class:`~quadrig_mj.sim.reference.Reference` (which replaces the file's
+    ``[reference]``; e.g. ``parse_steps(["psi=0.5@1"])``)."""
+    spec = _load(name_or_path).with_rig(rig)
     if initial_angles_rad is None and duration_s is None and reference is None:
         return spec
     angles = None if initial_angles_rad is None else tuple(float(a) for a in initial_angles_rad)
@@ -63,6 +69,9 @@ class RunOutput:
     #: Warnings about the run itself (not its metrics), e.g. a reference the controller
     #: ignored (:func:`reference_warning`).
     notes: tuple[str, ...] = ()
+    #: The parameters a controller given by name ran with: its overrides of the defaults,
+    #: resolved once (:func:`controller_config`; ``{}`` for a controller object).
+    config: Mapping[str, Any] = dataclasses.field(default_factory=dict)
 
     @property
     def warnings(self) -> list[str]:
@@ -117,7 +126,7 @@ class RunOutput:
 
 def run(spec: ScenarioSpec | str | Path = "nominal", controller: Any = "lqr", *,
         config: Mapping[str, Any] | None = None, gains: Gains = None,
-        observers: Sequence[Observer] = ()) -> RunOutput:
+        observers: Sequence[Observer] = (), rig: str | Path | None = None) -> RunOutput:
     """Simulate one run and compute its metrics.
 
     Parameters
@@ -132,30 +141,35 @@ def run(spec: ScenarioSpec | str | Path = "nominal", controller: Any = "lqr", *,
     gains:
         ``"robust"`` (None: the default), ``"paper"``, ``"defaults"`` or a gains file's
         path (:func:`gain_set`); a controller the set has no entry for runs on its
-        defaults (:meth:`GainSet.source` says so).
+        defaults (:meth:`GainSet.source` says so). Gain sets are per rig.
+    rig:
+        ``"seed"``, ``"hover"`` or a rig folder (None: the scenario's rig, by default the
+        seed's; :meth:`ScenarioSpec.with_rig`).
     """
     return run_many([spec], [controller], config=config, gains=gains,
-                    observers=[observers])[0]
+                    observers=[observers], rig=rig)[0]
 
 
 def run_many(specs: Sequence[ScenarioSpec | str | Path], controllers: Sequence[Any], *,
              config: Mapping[str, Any] | None = None, gains: Gains = None,
-             observers: Sequence[Sequence[Observer]] | None = None) -> list[RunOutput]:
+             observers: Sequence[Sequence[Observer]] | None = None,
+             rig: str | Path | None = None) -> list[RunOutput]:
     """Simulate ``controllers[i]`` on ``specs[i]`` for every i, all in one closed loop
     (:func:`quadrig_mj.sim.loop.run_batch`): the same results as one :func:`run` each,
     in one pass. Runs of one controller name with the same parameters and model share one
-    batch controller. ``observers[i]`` watch run i."""
+    batch controller. ``observers[i]`` watch run i; ``rig`` as :func:`run`."""
     if len(specs) != len(controllers):
         raise QuadrigError(f"run_many: {len(specs)} scenarios but {len(controllers)} "
                            "controllers")
-    specs = [s if isinstance(s, ScenarioSpec) else _load(s) for s in specs]
+    specs = [(s if isinstance(s, ScenarioSpec) else _load(s)).with_rig(rig) for s in specs]
     gains = gain_set(gains)  # the file read and checked once
     shared: dict[tuple, Any] = {}
-    ctls, used = [], []
+    ctls, used, cfgs = [], [], []
     for spec, c in zip(specs, controllers):
         used.append(gains.source(c, spec) if isinstance(c, str) else "")
         if isinstance(c, str):
             cfg = controller_config(c, spec, config, gains)
+            cfgs.append(cfg)
             model = controllers_model(spec.scenario)
             key = (c, model, tuple(sorted(cfg.items(), key=str)))
             try:
@@ -170,11 +184,12 @@ def run_many(specs: Sequence[ScenarioSpec | str | Path], controllers: Sequence[A
                                f"the controller object {c!r}")
         else:
             ctls.append(c)
+            cfgs.append({})
     notes = [reference_warning(s, c) for s, c in zip(specs, ctls)]
     results = run_batch([s.scenario for s in specs], ctls, observers=observers)
-    return [RunOutput(result=r, metrics=compute(r, controllers_model(s.scenario).omega_hover),
-                      gains_used=u, notes=(w,) if w else ())
-            for s, r, u, w in zip(specs, results, used, notes)]
+    return [RunOutput(result=r, metrics=compute(r, operating_input(controllers_model(s.scenario))),
+                      gains_used=u, notes=(w,) if w else (), config=cfg)
+            for s, r, u, w, cfg in zip(specs, results, used, notes, cfgs)]
 
 
 def ignores_reference(controller: Any) -> str:
@@ -271,7 +286,8 @@ def perturb(n: int, sigma: float = 0.1, seed: int = 0,
 def sweep(controllers: Sequence[str] | str = "lqr", n: int = 100, sigma: float = 0.1,
           seed: int = 0, scenario: ScenarioSpec | str | Path = "nominal", *,
           gains: Gains = None, config: Mapping[str, Mapping[str, Any]] | None = None,
-          workers: int | None = None, progress: bool = False) -> Any:
+          workers: int | None = None, progress: bool = False,
+          rig: str | Path | None = None) -> Any:
     """``quadrig sweep`` without the files: every controller on the same ``n`` random plants
     of :func:`perturb` (``sigma``, ``seed``), with the gains of ``gains`` and, per
     controller name, the overrides ``config[name]``. Returns the
@@ -279,6 +295,8 @@ def sweep(controllers: Sequence[str] | str = "lqr", n: int = 100, sigma: float =
     with ``controller``, ``plant``, the drawn factors ``k_*``, ``status`` and the metrics;
     ``.write_csv(path)``); :func:`quadrig_mj.studies.tables.summarize` gives the sweep's
     per-controller summary. ``workers``: processes (default all cores; 1: this one).
+    ``rig``: as :func:`run` (a voltage rig takes no ``[plant]`` factors: its sweep runs
+    ``n`` copies of the nominal plant unless ``sigma`` is 0).
 
     Example:
 
@@ -300,8 +318,9 @@ def sweep(controllers: Sequence[str] | str = "lqr", n: int = 100, sigma: float =
         if c not in names:
             raise QuadrigError(f"sweep: config names {c!r}, which is not among the "
                                f"controllers ({', '.join(names)})")
-    spec = scenario if isinstance(scenario, ScenarioSpec) else _load(scenario)
+    spec = (scenario if isinstance(scenario, ScenarioSpec) else _load(scenario)).with_rig(rig)
     gset = gain_set(gains)
     configs = {c: controller_config(c, spec, (config or {}).get(c), gset) for c in names}
-    jobs = monte_carlo_jobs(names, n, seed, spec.scenario, PlantSpread.uniform(sigma), configs)
+    jobs = monte_carlo_jobs(names, n, seed, spec.scenario,
+                            PlantSpread.for_scenario(sigma, spec.scenario), configs)
     return run_sweep(jobs, workers=workers, progress=progress)

@@ -116,7 +116,9 @@ def test_hover_is_a_builtin_rig_shipped_as_package_data() -> None:
     assert folder == qres.package_dir("quadrig_models") / "hover"
     patterns = tomllib.loads((REPO / "pyproject.toml").read_text()
                              )["tool"]["setuptools"]["package-data"]["quadrig_models"]
-    for p in (REPO / "models" / "hover").iterdir():
+    for p in (REPO / "models" / "hover").rglob("*"):
+        if p.is_dir():
+            continue
         rel = p.relative_to(REPO / "models").as_posix()
         assert any(fnmatch.fnmatch(rel, pat) for pat in patterns), f"{rel} not package data"
     desc = read_description("hover")
@@ -303,7 +305,7 @@ def _copy_hover(tmp_path: Path) -> Path:
 
 
 @pytest.mark.parametrize("file, old, new, message", [
-    ("rig.toml", 'kind = "voltage"', 'kind = "rotor-speed"', "input.kind = 'rotor-speed'"),
+    ("rig.toml", 'kind = "voltage"', 'kind = "thrust"', "input.kind = 'thrust'"),
     ("rig.toml", 'yaw = "yaw"', 'yaw = "spin"', "no joint 'spin'"),
     ("rig.toml", 'pitch = "pitch"', 'pitch = "yaw"', "joints names 'yaw' twice"),
     ("rig.toml", 'roll = "roll"', 'rol = "roll"', "unknown key 'joints.rol'"),

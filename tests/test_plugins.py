@@ -106,7 +106,8 @@ def test_outside_controller_runs_through_every_command(site: Path, tmp_path: Pat
 
 def test_entry_points_are_listed_in_help(site: Path, tmp_path: Path) -> None:
     r = quadrig(site, tmp_path, "run", "--help")
-    assert r.returncode == 0 and "my-pd" in r.stdout.replace("\n", " ")
+    # argparse wraps help lines at hyphens too ("my-" / "pd"): compare without whitespace
+    assert r.returncode == 0 and "my-pd" in "".join(r.stdout.split())
 
 
 def test_file_reference_and_entry_point_in_process(site: Path, monkeypatch) -> None:

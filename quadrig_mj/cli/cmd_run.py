@@ -42,8 +42,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "file names)")
     p.add_argument("--scenario", default="nominal",
                    help=f"scenario: {scenarios_help()} (default nominal)")
+    from quadrig_mj.cli.names import add_rig_argument
+    add_rig_argument(p)
     p.add_argument("--initial", nargs=3, type=float, metavar=("PHI", "THETA", "PSI"),
-                   default=None, help="initial angles [rad] instead of the scenario's")
+                   default=None, help="initial angles [rad] instead of the scenario's (in the "
+                   "rig's state order: phi, theta, psi on the seed's rig)")
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="horizon [s] instead of the scenario's")
     p.add_argument("--reference", action="append", default=[], metavar="ANGLE=RAD[@S]",
@@ -93,7 +96,7 @@ def run(args: argparse.Namespace) -> int:
     gains = api.gain_set(args.gains)  # a bad --gains fails before anything else is read
     reference = api.parse_steps(args.reference) if args.reference else None
     spec = api.load_scenario(args.scenario, initial_angles_rad=args.initial,
-                             duration_s=args.duration, reference=reference)
+                             duration_s=args.duration, reference=reference, rig=args.rig)
     name = args.controller or spec.controller
     if name is None:
         raise QuadrigError(f"run: scenario {spec.name} names no controller: give --controller")
@@ -121,12 +124,14 @@ def run(args: argparse.Namespace) -> int:
     with RunRecording(args, spec.name, name, metrics_for(spec), metadata=meta) as rr, \
             live_observers(args, metrics_for(spec)) as live:
         out = api.run(spec, name, config=sets, gains=gains, observers=rr.observers + live)
+    config = dict(out.config)  # what the run resolved (the same as above)
     notes = rr.finish()
     m = out.metrics
     sc = spec.scenario
     recovered = out.result.recovered if sc.faults else None
     if args.json:
         obj = {"controller": name, "scenario": sc.name,
+               **({"rig": sc.rig_name, "input_kind": sc.input_kind} if sc.rig else {}),
                "initial_angles_rad": list(sc.initial_angles_rad),
                "reference": sc.reference.describe(),
                **meta, "params": config, **m.json_dict(),
@@ -142,12 +147,14 @@ def run(args: argparse.Namespace) -> int:
     print(f"gains: {used}"
           + (": " + ", ".join(f"{k} = {v:g}" if isinstance(v, float) else f"{k} = {v}"
                               for k, v in config.items()) if config else ""))
-    print(f"scenario {sc.name}: initial (phi, theta, psi) = "
+    if sc.rig is not None:
+        print(f"rig {sc.rig_name} ({sc.rig_description.title}; input {sc.input_kind})")
+    print(f"scenario {sc.name}: initial ({', '.join(sc.angle_names)}) = "
           f"({', '.join(f'{a:g}' for a in sc.initial_angles_rad)}) rad, "
           f"horizon {sc.duration_s:g} s, control period {sc.control_period_s * 1e3:g} ms")
     if not sc.reference.is_zero:
         print(f"reference{' (--reference)' if reference is not None else ''}: "
-              f"{sc.reference.describe()}")
+              f"{sc.reference.describe(sc.angle_names)}")
     print(f"status {m.status}" + (f": {out.result.message}" if out.result.message else ""))
     for w in out.warnings:
         print(f"warning: {w}")

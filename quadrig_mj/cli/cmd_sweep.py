@@ -44,6 +44,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help=f"base scenario: {scenarios_help()} (default nominal)")
     p.add_argument("--duration", type=float, default=None,
                    help="run length [s] (default: the scenario's)")
+    from quadrig_mj.cli.names import add_rig_argument
+    add_rig_argument(p)
     from quadrig_mj.cli.gains import add_gains_argument
     add_gains_argument(p)
     from quadrig_mj.cli.overrides import add_set_argument
@@ -59,13 +61,15 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def controller_list(text: str, option: str = "--controllers") -> list[str]:
-    """Controller names from a comma-separated ``LIST`` (or ``all``: every registered one);
-    each is checked against the registry (``module:Class`` references are imported)."""
+def controller_list(text: str, option: str = "--controllers", kind: str | None = None
+                    ) -> list[str]:
+    """Controller names from a comma-separated ``LIST`` (or ``all``: every registered one
+    that runs on a rig of input kind ``kind``, default rotor speed); each is checked
+    against the registry (``module:Class`` references are imported)."""
     import quadrig_controllers as qc
 
     if text == "all":
-        return list(qc.names())
+        return list(qc.names_for(kind) if kind is not None else qc.names_for())
     names = [n.strip() for n in text.split(",") if n.strip()]
     if not names:
         raise QuadrigError(f"{option} {text!r} names no controller")
@@ -101,9 +105,9 @@ def run(args: argparse.Namespace) -> int:
 
         check_scheduler_address(args.scheduler)
         quiet_dask_logging()
-    names = controller_list(args.controllers)
     gains = gain_set(args.gains)
-    spec = load_scenario(args.scenario, duration_s=args.duration)
+    spec = load_scenario(args.scenario, duration_s=args.duration, rig=args.rig)
+    names = controller_list(args.controllers, kind=spec.scenario.input_kind)
     from quadrig_mj.api import controllers_model
     from quadrig_mj.cli import overrides
 
@@ -112,7 +116,8 @@ def run(args: argparse.Namespace) -> int:
     for n in names:
         overrides.check(n, controllers_model(spec.scenario), configs[n], sets[n])
     jobs = sweep.monte_carlo_jobs(names, args.n, args.seed, spec.scenario,
-                                  sweep.PlantSpread.uniform(args.spread), configs)
+                                  sweep.PlantSpread.for_scenario(args.spread, spec.scenario),
+                                  configs)
     from quadrig_mj.cli.recording import check_writable_dir
 
     check_writable_dir(args.out_dir, "--out-dir")  # before the runs, not after

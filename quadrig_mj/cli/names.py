@@ -24,7 +24,7 @@ def controller_names() -> list[str]:
     import quadrig_controllers
 
     try:
-        return list(quadrig_controllers.names())
+        return list(quadrig_controllers.all_names())
     except Exception:  # a broken installed plug-in must not break --help
         return list(quadrig_controllers.NAMES)
 
@@ -63,3 +63,19 @@ def strip_markup(parser: "argparse.ArgumentParser") -> None:
                 stack.extend(a.choices.values())
                 for c in a._choices_actions:
                     c.help = plain(c.help)
+
+
+def add_rig_argument(p: "argparse.ArgumentParser") -> None:
+    """``--rig seed|hover|PATH`` (docs/rigs.md)."""
+    import tomllib
+
+    from quadrig_mj.resources import MODELS, package_dir
+
+    # the names without importing the loader (and MuJoCo): quadrig --help stays light
+    root = package_dir(MODELS)
+    default = tomllib.loads((root / "rig.toml").read_text()).get("name", "?")
+    subs = [d.name for d in sorted(root.iterdir()) if (d / "rig.toml").is_file()]
+    p.add_argument("--rig", default=None, metavar="RIG",
+                   help=f"the rig: built-in {', '.join(sorted([default, *subs]))} or a rig "
+                   "folder (a folder with a rig.toml; docs/rigs.md); default: the "
+                   f"scenario's, else {default}")

@@ -69,9 +69,10 @@ def default_path(scenario: str, controller: str, directory: Path = DEFAULT_DIR) 
 def metrics_for(spec: Any) -> Callable[[Any], Mapping[str, float]]:
     """The run's metrics as the harness computes them (numbers only, inf as None)."""
     from quadrig_mj.sim.metrics import compute
+    from quadrig_mj.sim.scenario import operating_input
     from quadrig_mj.sim.scenarios import controllers_model
 
-    hover = controllers_model(spec.scenario).omega_hover
+    hover = operating_input(controllers_model(spec.scenario))
 
     def metrics(result: Any) -> Mapping[str, float]:
         return {k: v for k, v in compute(result, hover).json_dict().items()

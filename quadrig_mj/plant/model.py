@@ -31,7 +31,7 @@ from quadrig_mj.errors import QuadrigError
 # controllers import them from there); re-exported here so existing imports keep working.
 from quadrig_mj.plant.params import (  # noqa: F401
     AEROS, ANGLE_AXES, ANGLE_JOINTS, BODIES, MOTORS, PROP_JOINTS, ROTOR_DIRECTIONS,
-    ROTOR_SITES, SPIN, RigParams)
+    ROTOR_SITES, ROTOR_SPEED, SPIN, RigParams)
 from quadrig_mj.resources import MODELS, resource_path
 
 #: Default rig model (``models/rig.xml``, package data); ``QUADRIG_MODEL`` overrides it.
@@ -70,6 +70,13 @@ class Rig:
 
     Attributes are read-only views onto the model; create ``MjData`` with :meth:`make_data`.
     """
+
+    #: The input kind (what the loop dispatches on; :mod:`quadrig_mj.plant.rigdesc`).
+    input_kind = ROTOR_SPEED
+    #: The unit of the input (rotor-speed commands).
+    input_unit = "rad/s"
+    angle_names = ANGLE_JOINTS
+    input_names = MOTORS
 
     def __init__(self, model: mujoco.MjModel, path: Path, xml: str,
                  motor_lag: bool = False, perturbation: Perturbation | None = None) -> None:
@@ -119,6 +126,13 @@ class Rig:
         self._check_structure()
         self.params = self._read_params()
         self._check_params()
+        #: The body a torque disturbance acts on.
+        self.frame_body = self.body["frame"]
+        self.input_limits = (self.params.omega_min, self.params.omega_max)
+
+    def state_ranges(self) -> list[tuple[float, float]]:
+        """Each angle's joint range (lo, hi) [rad] in state order (phi, theta, psi)."""
+        return [self.joint_range(n) for n in ANGLE_JOINTS]
 
     # ------------------------------------------------------------------ structure
     def _check_structure(self) -> None:

@@ -19,7 +19,11 @@ from dataclasses import dataclass
 import numpy as np
 
 __all__ = ["AEROS", "ANGLE_AXES", "ANGLE_JOINTS", "BODIES", "MOTORS", "PROP_JOINTS",
-           "ROTOR_DIRECTIONS", "ROTOR_SITES", "SPIN", "RigParams"]
+           "ROTOR_DIRECTIONS", "ROTOR_SITES", "ROTOR_SPEED", "SPIN", "RigParams"]
+
+#: The input kind of this layout (:mod:`quadrig_mj.plant.rigdesc`): rotor-speed commands,
+#: thrust b Omega^2 and drag torque d Omega^2 of spinning propellers.
+ROTOR_SPEED = "rotor-speed"
 
 ANGLE_JOINTS = ("phi", "theta", "psi")  # seed order
 PROP_JOINTS = ("prop1", "prop2", "prop3", "prop4")

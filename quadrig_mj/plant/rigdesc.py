@@ -11,8 +11,20 @@ inertias from MuJoCo's mass matrix, Kf and Kt from the actuators' gear). See
 
 Built-in rigs are the folders of the package ``quadrig_models`` (source folder
 ``models/``) that hold a ``rig.toml``, e.g. ``hover``; any other folder is given by its
-path. Input kinds: ``"voltage"`` (thrust Kf V, reaction torque Kt V). The seed's
-rotor-speed rig (``models/rig.xml``) is still loaded by :func:`quadrig_mj.plant.model.load_rig`.
+path. The package folder itself is a rig too: ``models/rig.toml`` describes the seed's
+OS4 rig (``models/rig.xml``), the default rig (:func:`default_rig`).
+
+Input kinds (:data:`INPUT_KINDS`):
+
+``"voltage"``
+    ctrl is the motor voltage [V]: thrust Kf V, reaction torque Kt V, no spinning
+    propellers (:class:`VoltageRig`, parameters
+    :class:`~quadrig_mj.plant.voltage.VoltageRigParams`).
+``"rotor-speed"``
+    ctrl drives speed servos of spinning propellers, thrust b Omega^2 and drag torque
+    d Omega^2 written by the rotor law: the seed's OS4 layout, compiled and checked by
+    :func:`quadrig_mj.plant.model.load_rig` (its joint, actuator and sensor names are the
+    ones :mod:`quadrig_mj.plant.params` lists, which the description must name).
 """
 
 from __future__ import annotations
@@ -23,7 +35,7 @@ import tomllib
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import mujoco
 import numpy as np
@@ -31,18 +43,23 @@ import numpy as np
 from quadrig_mj.errors import QuadrigError
 from quadrig_mj.limits import MAX_RIG_DESCRIPTION_BYTES
 from quadrig_mj.outputs import open_regular
-from quadrig_mj.plant.voltage import VoltageRigParams
+from quadrig_mj.plant.params import ROTOR_SPEED
+from quadrig_mj.plant.voltage import VOLTAGE, VoltageRigParams
 from quadrig_mj.resources import MODELS, package_dir
 
-__all__ = ["ANGLE_ROLES", "INPUT_KINDS", "RIG_FILE", "Encoder", "RigDescription",
-           "VoltageRig", "builtin_rigs", "load_rig_folder", "read_description", "rig_folder"]
+if TYPE_CHECKING:
+    from quadrig_mj.plant.model import Rig
+
+__all__ = ["ANGLE_ROLES", "INPUT_KINDS", "RIG_FILE", "ROTOR_SPEED", "VOLTAGE", "Encoder",
+           "RigDescription", "VoltageRig", "builtin_rigs", "default_rig", "load_rig_folder",
+           "read_description", "rig_folder"]
 
 #: The description's file name inside a rig folder.
 RIG_FILE = "rig.toml"
 #: The roles of the three angle joints.
 ANGLE_ROLES = ("yaw", "pitch", "roll")
-#: Input kinds this loader reads.
-INPUT_KINDS = ("voltage",)
+#: Input kinds (module doc).
+INPUT_KINDS = (VOLTAGE, ROTOR_SPEED)
 
 _TOP = {"name", "title", "mjcf", "joints", "input", "encoders", "model"}
 _INPUT = {"kind", "actuators"}
@@ -86,17 +103,37 @@ class RigDescription:
 
 # ------------------------------------------------------------------------ finding a rig
 
-def builtin_rigs() -> tuple[str, ...]:
-    """Names of the built-in rig folders (sorted)."""
+def _builtins() -> dict[str, Path]:
+    """Built-in rig name -> folder: the package folder's own rig (by the name its
+    ``rig.toml`` gives) and each subfolder with a ``rig.toml`` (by the folder's name)."""
     root = package_dir(MODELS)
-    return tuple(sorted(p.name for p in root.iterdir() if (p / RIG_FILE).is_file()))
+    out = {p.name: p for p in sorted(root.iterdir()) if (p / RIG_FILE).is_file()}
+    if (root / RIG_FILE).is_file():
+        out[default_rig()] = root
+    return out
+
+
+def default_rig() -> str:
+    """The name of the default rig: the one the package folder ``models/`` itself holds."""
+    root = package_dir(MODELS)
+    name = _parse(root / RIG_FILE).get("name")
+    if not isinstance(name, str) or not _NAME.match(name):
+        raise QuadrigError(f"rig {root / RIG_FILE}: name = {name!r} must be lower-case "
+                           "letters, digits, '-' or '_'")
+    return name
+
+
+def builtin_rigs() -> tuple[str, ...]:
+    """Names of the built-in rigs (sorted)."""
+    return tuple(sorted(_builtins()))
 
 
 def rig_folder(name_or_path: str | os.PathLike[str]) -> Path:
     """The folder of a built-in rig by name, or a folder (or its ``rig.toml``) by path."""
     s = os.fspath(name_or_path)
-    if s in builtin_rigs():
-        return package_dir(MODELS) / s
+    builtin = _builtins()
+    if s in builtin:
+        return builtin[s]
     p = Path(s)
     if p.name == RIG_FILE and p.is_file():
         return p.parent
@@ -135,8 +172,7 @@ def read_description(name_or_path: str | os.PathLike[str]) -> RigDescription:
     kind = _str(inp, "kind", where, prefix="input.")
     if kind not in INPUT_KINDS:
         raise QuadrigError(f"{where}: input.kind = {kind!r}: known kinds are "
-                           f"{', '.join(INPUT_KINDS)} (the seed's rotor-speed rig is loaded by "
-                           "quadrig_mj.plant.model.load_rig)")
+                           f"{', '.join(INPUT_KINDS)}")
     acts = inp.get("actuators")
     if (not isinstance(acts, list) or not acts
             or not all(isinstance(a, str) and a for a in acts)):
@@ -239,9 +275,23 @@ class VoltageRig:
     Index arrays are in the description's state order (angles) and input order (motors).
     """
 
+    #: The input kind (what the loop dispatches on).
+    input_kind = VOLTAGE
+    #: The unit of the input u (and of ``Result.omega_cmd`` for this kind).
+    input_unit = "V"
+    motor_lag = False
+    #: The scenario's ``[plant]`` factors it was built with (set by the scenario; None:
+    #: the rig as its folder gives it).
+    perturbation: Any = None
+
     def __init__(self, desc: RigDescription, model: mujoco.MjModel) -> None:
         self.description = desc
         self.model = model
+        self.path = desc.mjcf
+        try:
+            self.xml = desc.mjcf.read_text()
+        except (OSError, UnicodeDecodeError) as e:
+            raise QuadrigError(f"rig {desc.name}: cannot read {desc.mjcf}: {e}") from None
         m, where = model, f"rig {desc.name} ({desc.mjcf})"
         self.joint = np.array([_id(m, mujoco.mjtObj.mjOBJ_JOINT, desc.joints[r], where, "joint")
                                for r in desc.state])
@@ -252,6 +302,24 @@ class VoltageRig:
         self.key = _id(m, mujoco.mjtObj.mjOBJ_KEY, desc.keyframe, where, "keyframe")
         self._check_structure(where)
         self.params = self._read_params(where)
+        # The loop's view (the names it shares with quadrig_mj.plant.model.Rig): angle
+        # addresses in state order, the input actuators, no propellers or aero actuators.
+        self.angle_qpos, self.angle_dof = self.qpos, self.dof
+        self.motor = self.actuator
+        self.prop_dof = self.prop_qpos = self.aero = np.zeros(0, dtype=int)
+        #: The body a torque disturbance acts on: the innermost angle joint's.
+        self.frame_body = int(m.jnt_bodyid[self.joint[desc.state.index(ANGLE_ROLES[-1])]])
+        self.angle_names: tuple[str, str, str] = desc.state
+        self.input_names: tuple[str, ...] = desc.actuators
+        self.input_limits = (self.params.v_min, self.params.v_max)
+
+    def state_ranges(self) -> list[tuple[float, float]]:
+        """Each angle's joint range (lo, hi) [rad] in state order; unlimited: (-inf, inf)."""
+        return [r if r is not None else (-np.inf, np.inf) for r in self.params.ranges]
+
+    @property
+    def name(self) -> str:
+        return self.description.name
 
     def make_data(self) -> mujoco.MjData:
         """``MjData`` at the rig's keyframe, forward kinematics done."""
@@ -312,13 +380,7 @@ class VoltageRig:
             if g[0] != 0 or g[1] != 0 or g[3] != 0 or g[4] != 0 or g[2] <= 0 or g[5] == 0:
                 raise QuadrigError(f"{where}: actuator {name!r} gear {g.tolist()} must be "
                                    "(0 0 Kf 0 0 +-Kt) with Kf, Kt > 0 (a voltage motor)")
-        for r in ANGLE_ROLES:
-            enc = desc.encoders[r]
-            s = _id(m, mujoco.mjtObj.mjOBJ_SENSOR, enc.sensor, where, "sensor")
-            j = _id(m, mujoco.mjtObj.mjOBJ_JOINT, desc.joints[r], where, "joint")
-            if m.sensor_type[s] != mujoco.mjtSensor.mjSENS_JOINTPOS or m.sensor_objid[s] != j:
-                raise QuadrigError(f"{where}: encoder sensor {enc.sensor!r} ({r}) must be a "
-                                   f"jointpos sensor of joint {desc.joints[r]!r}")
+        _check_encoders(m, desc, where)
 
     def _read_params(self, where: str) -> VoltageRigParams:
         m, desc = self.model, self.description
@@ -425,13 +487,18 @@ def _common(values: np.ndarray, what: str, names: tuple[str, ...], where: str) -
 
 
 def load_rig_folder(name_or_path: str | os.PathLike[str], *,
-                    edit: Callable[[mujoco.MjSpec], None] | None = None) -> VoltageRig:
+                    edit: Callable[[mujoco.MjSpec], None] | None = None
+                    ) -> "VoltageRig | Rig":
     """Read a rig folder's description, compile its MJCF and read its parameters back.
 
     ``edit`` changes the ``MjSpec`` before compiling (variants are made in code, e.g. a fit
-    setting the centre-of-mass offset or the joint damping).
+    setting the centre-of-mass offset or the joint damping). A voltage rig is a
+    :class:`VoltageRig`; a rotor-speed rig is :func:`quadrig_mj.plant.model.load_rig`'s
+    :class:`~quadrig_mj.plant.model.Rig` of the description's MJCF.
     """
     desc = read_description(name_or_path)
+    if desc.kind == ROTOR_SPEED:
+        return load_rotor_speed(desc, edit=edit)
     spec = _compile_step(desc, lambda: mujoco.MjSpec.from_file(str(desc.mjcf)))
     if edit is not None:
         edit(spec)  # the caller's code: its errors are its own
@@ -446,3 +513,50 @@ def _compile_step(desc: RigDescription, step: Callable[[], Any]) -> Any:
         why = "; ".join(s.strip() for s in str(e).splitlines() if s.strip())
         raise QuadrigError(f"rig {desc.name}: cannot compile {desc.mjcf}: "
                            f"{why or type(e).__name__}") from None
+
+
+def check_rotor_speed(desc: RigDescription) -> None:
+    """A rotor-speed description must name the OS4 layout that
+    :func:`quadrig_mj.plant.model.load_rig` reads (joints ``phi, theta, psi`` in state
+    order, actuators ``motor1..4``, keyframe ``hover``); one line naming the key if not."""
+    from quadrig_mj.plant.params import ANGLE_JOINTS, MOTORS
+
+    where = f"rig {desc.source}"
+    joints = tuple(desc.joints[r] for r in desc.state)
+    if joints != ANGLE_JOINTS:
+        raise QuadrigError(f"{where}: a {ROTOR_SPEED} rig names the joints "
+                           f"{', '.join(ANGLE_JOINTS)} in state order (model.state with "
+                           f"[joints]); got {', '.join(joints)}")
+    if desc.actuators != MOTORS:
+        raise QuadrigError(f"{where}: a {ROTOR_SPEED} rig's input.actuators are "
+                           f"{', '.join(MOTORS)}; got {', '.join(desc.actuators)}")
+    if desc.keyframe != "hover":
+        raise QuadrigError(f"{where}: a {ROTOR_SPEED} rig's model.keyframe is 'hover' (the "
+                           f"operating point of its rotors); got {desc.keyframe!r}")
+
+
+def load_rotor_speed(desc: RigDescription, **kwargs: Any) -> "Rig":
+    """The :class:`~quadrig_mj.plant.model.Rig` of a rotor-speed description (``kwargs``:
+    :func:`~quadrig_mj.plant.model.load_rig`'s), its encoders checked against the MJCF."""
+    from quadrig_mj.plant.model import load_rig
+
+    check_rotor_speed(desc)
+    rig = load_rig(desc.mjcf, **kwargs)
+    _check_encoders(rig.model, desc, f"rig {desc.name} ({desc.mjcf})")
+    return rig
+
+
+def _check_encoders(m: mujoco.MjModel, desc: RigDescription, where: str) -> None:
+    """Each encoder the description names is a ``jointpos`` sensor of its angle's joint."""
+    for r in ANGLE_ROLES:
+        enc = desc.encoders[r]
+        s = _id(m, mujoco.mjtObj.mjOBJ_SENSOR, enc.sensor, where, "sensor")
+        j = _id(m, mujoco.mjtObj.mjOBJ_JOINT, desc.joints[r], where, "joint")
+        if m.sensor_type[s] != mujoco.mjtSensor.mjSENS_JOINTPOS or m.sensor_objid[s] != j:
+            raise QuadrigError(f"{where}: encoder sensor {enc.sensor!r} ({r}) must be a "
+                               f"jointpos sensor of joint {desc.joints[r]!r}")
+
+
+def encoders_in_state_order(desc: RigDescription) -> tuple[tuple[int, int], ...]:
+    """(counts per revolution, sign) of each angle's encoder, in state order."""
+    return tuple((desc.encoders[r].counts_per_rev, desc.encoders[r].sign) for r in desc.state)

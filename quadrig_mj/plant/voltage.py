@@ -24,10 +24,14 @@ the joints' viscous damping. With the Hover's stated assumptions at their defaul
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 
-__all__ = ["VoltageRigParams", "linear_model"]
+__all__ = ["VOLTAGE", "VoltageRigParams", "linear_model"]
+
+#: The input kind of these rigs (:mod:`quadrig_mj.plant.rigdesc`).
+VOLTAGE = "voltage"
 
 
 @dataclass(frozen=True)
@@ -37,6 +41,9 @@ class VoltageRigParams:
     Arrays over the angles are in the rig's state order (:attr:`angles`), arrays over the
     motors in its actuator order (:attr:`actuators`).
     """
+
+    #: What controllers check before building on this model.
+    input_kind: ClassVar[str] = VOLTAGE
 
     name: str
     #: Roles of the three angles in state order, e.g. ``("yaw", "pitch", "roll")``.

@@ -54,12 +54,34 @@ REQUIRED_TOPICS = (TOPIC_STATE, TOPIC_COMMAND)
 
 @dataclass
 class Recording:
-    """One recorded run as arrays (SI units, seed state order).
+    """One recorded run as arrays (SI units, the rig's state order).
 
     ``t, x, reference, omega, thrust_n, prop_angle_rad`` have one row per recorded state
     (control steps and the final state); ``t_cmd, omega_cmd, saturated`` and ``info`` one
     row per control command. ``run`` and ``result`` are the metadata records with JSON
     values decoded; ``result`` is ``None`` if the run never finished.
+
+    **The rig-neutral view** (what a fit reads; the same for every input kind):
+
+    ``angle_names`` (3,)
+        the state's angles in order: ``("phi", "theta", "psi")`` on the seed's rig,
+        ``("yaw", "pitch", "roll")`` on the Hover (``rig.toml`` ``model.state``).
+    ``t`` (M,) [s], :attr:`angles` (M, 3) [rad], :attr:`rates` (M, 3) [rad/s],
+    :attr:`angles_ref` (M, 3) [rad]
+        the true (simulated) angles, rates and reference at each state row (M = N + 1:
+        one before each command and the final state). The recording holds the plant's
+        state, not the sensors' reading: quantize it to the encoders to make a log of
+        what a board would have read.
+    ``t_cmd`` (N,) [s], :attr:`u_cmd` (N, 4) [``input_unit``]
+        the command after the rig's limits, applied from ``t_cmd[k]`` to
+        ``t_cmd[k] + control period`` (zero-order hold).
+    :attr:`u` (M, 4) [``input_unit``]
+        the input acting just before each state row: row 0 the keyframe's, row k + 1 the
+        command of sample k as the motors got it (after the board's delay).
+    ``input_kind`` (``"rotor-speed"``, ``"voltage"``), ``input_names`` (the rig's
+    actuators in input order, e.g. ``("front", "back", "right", "left")``),
+    ``input_unit`` (``"rad/s"``, ``"V"``), ``saturated`` (N,) bool
+        what the input columns are.
     """
 
     path: Path
@@ -78,6 +100,35 @@ class Recording:
     mjcf: str
     channels: dict[str, tuple[str, int]] = field(default_factory=dict)
     attachments: list[str] = field(default_factory=list)
+    input_kind: str = "rotor-speed"
+    input_names: tuple[str, ...] = ("motor1", "motor2", "motor3", "motor4")
+    input_unit: str = "rad/s"
+    angle_names: tuple[str, str, str] = ("phi", "theta", "psi")
+
+    @property
+    def angles(self) -> np.ndarray:
+        """(M, 3) the angles [rad] in :attr:`angle_names` order."""
+        return self.x[:, :3]
+
+    @property
+    def rates(self) -> np.ndarray:
+        """(M, 3) the angular rates [rad/s]."""
+        return self.x[:, 3:6]
+
+    @property
+    def angles_ref(self) -> np.ndarray:
+        """(M, 3) the reference angles [rad]."""
+        return self.reference
+
+    @property
+    def u_cmd(self) -> np.ndarray:
+        """(N, 4) the commanded input after the limits [:attr:`input_unit`]."""
+        return self.omega_cmd
+
+    @property
+    def u(self) -> np.ndarray:
+        """(M, 4) the input acting before each state row [:attr:`input_unit`]."""
+        return self.omega
 
     @property
     def status(self) -> str:
@@ -386,6 +437,9 @@ def load_recording(path: str | os.PathLike[str]) -> Recording:
         return _Decoder(summary.schemas[c.schema_id]).decode(datas[c.id])
 
     st, cmd = decode(TOPIC_STATE), decode(TOPIC_COMMAND)
+    if run.get("input_kind", "rotor-speed") == "voltage":
+        return _voltage_recording(p, st, cmd, run, result, channels, attachments, summary,
+                                  datas)
     try:
         x = np.stack([st[k] for k in ("phi_rad", "theta_rad", "psi_rad", "phi_dot_rad_s",
                                       "theta_dot_rad_s", "psi_dot_rad_s")], axis=-1)
@@ -402,6 +456,50 @@ def load_recording(path: str | os.PathLike[str]) -> Recording:
     except KeyError as e:
         raise QuadrigError(f"{p}: channel {TOPIC_STATE} or {TOPIC_COMMAND} lacks field "
                            f"{e}") from None
+    _read_info(rec, summary, datas)
+    return rec
+
+
+def _voltage_recording(p: Path, st: dict[str, np.ndarray], cmd: dict[str, np.ndarray],
+                       run: dict[str, Any], result: dict[str, Any] | None,
+                       channels: dict[str, tuple[str, int]], attachments: Any, summary: Any,
+                       datas: Any) -> Recording:
+    """A voltage rig's recording (the layouts of
+    :func:`quadrig_mj.recording.record.voltage_layouts`)."""
+    from quadrig_mj.recording.record import voltage_layouts
+
+    angles, inputs = tuple(run.get("angle_names", ())), tuple(run.get("input_names", ()))
+    if len(angles) != 3 or not inputs:
+        raise QuadrigError(f"{p}: a voltage recording's quadrig.run metadata lacks "
+                           "angle_names or input_names")
+    sl, cl = voltage_layouts(angles, inputs)
+    names = [f.name for f in sl.fields]
+    n_in = len(inputs)
+    try:
+        cols = [st[k] for k in names[1:]]
+        x = np.stack(cols[:6], axis=-1)
+        ref = np.stack(cols[6:9], axis=-1)
+        u = np.stack(cols[9:9 + n_in], axis=-1)
+        thrust = np.stack(cols[9 + n_in:], axis=-1)
+        u_cmd = np.stack([cmd[f.name] for f in cl.fields[1:-1]], axis=-1)
+        rec = Recording(
+            path=p, t=st["t_s"], x=x, reference=ref, omega=u, thrust_n=thrust,
+            prop_angle_rad=np.zeros((len(x), 0)), t_cmd=cmd["t_s"], omega_cmd=u_cmd,
+            saturated=cmd["saturated"].astype(bool), info={}, run=run, result=result,
+            mjcf=attachments[MJCF_ATTACHMENT].data.decode() if MJCF_ATTACHMENT in
+            attachments else "", channels=channels, attachments=sorted(attachments),
+            input_kind="voltage", input_names=inputs,
+            input_unit=str(run.get("input_unit", "V")),
+            angle_names=angles)  # type: ignore[arg-type]
+    except KeyError as e:
+        raise QuadrigError(f"{p}: channel {TOPIC_STATE} or {TOPIC_COMMAND} lacks field "
+                           f"{e}") from None
+    _read_info(rec, summary, datas)
+    return rec
+
+
+def _read_info(rec: Recording, summary: Any, datas: Any) -> None:
+    """The ``/controller/info*`` channels into ``rec.info`` (rows of ``rec.t_cmd``)."""
     for c in summary.channels.values():
         if not c.topic.startswith(TOPIC_INFO):
             continue
@@ -415,7 +513,6 @@ def load_recording(path: str | os.PathLike[str]) -> Recording:
             full = np.full((len(rec.t_cmd),) + shape, np.nan)
             full[idx] = v.reshape((len(v),) + shape)
             rec.info[key] = full
-    return rec
 
 
 # ---------------------------------------------------------------------- recovery

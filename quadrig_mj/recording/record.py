@@ -24,6 +24,17 @@ and ``warnings`` (a JSON list of lines: a run that ends ``ok`` but spent more th
 ``quadrig_mj.sim.metrics.SATURATED_SHARE_WARN`` of its samples saturated gets one).
 The exact MJCF text the plant was compiled from is attached as ``rig.xml``.
 
+**Voltage rigs** (input kind ``"voltage"``, docs/rigs.md) use the same topics with layouts
+named from the rig (:func:`voltage_layouts`): ``/rig/state`` is ``quadrig.VoltageRigState``
+with ``t_s``, ``<angle>_rad``, ``<angle>_dot_rad_s``, ``<angle>_ref_rad`` for the rig's
+three angles in state order (e.g. ``yaw_rad``), ``<actuator>_v`` the voltage each motor
+held over the sample before (e.g. ``front_v``) and ``<actuator>_thrust_n`` (Kf V);
+``/rig/command`` is ``quadrig.VoltageCommand`` with ``t_s``, ``<actuator>_cmd_v`` (the
+command after the limits) and ``saturated``. The ``quadrig.run`` metadata says which:
+``input_kind``, ``input_names`` (actuators, input order), ``input_unit`` and
+``angle_names``; :func:`quadrig_mj.recording.reader.load_recording` reads both layouts.
+The transforms and scene cover every body of a voltage rig's model.
+
 Encoding: protobuf. The per-step messages hold float64 values, which protobuf stores as
 their 8 bytes -- exactly, with no text round trip -- and since our messages have a fixed
 layout a whole second of them is encoded with one numpy assignment per field
@@ -76,6 +87,7 @@ from quadrig_mj.recording.mcapio import (
     proto_name,
 )
 from quadrig_mj.plant.model import BODIES, Rig
+from quadrig_mj.plant.voltage import VOLTAGE
 
 #: Version of the recording layout below; readers check it.
 FORMAT_VERSION = "1"
@@ -109,6 +121,37 @@ STATE_LAYOUT = PackedLayout("quadrig.RigState", [
     Field("thrust_n", "doubles", 4, doc="rotor thrusts b*Omega_i^2 [N]"),
     Field("prop_angle_rad", "doubles", 4, doc="propeller joint angles"),
 ])
+def voltage_layouts(angles: tuple[str, ...], inputs: tuple[str, ...]
+                    ) -> tuple[PackedLayout, PackedLayout]:
+    """The state and command layouts of a voltage rig with these angle and actuator names
+    (module doc)."""
+    taken: set[str] = {"t_s"}
+    state = [Field("t_s", "double", doc="simulation time [s]")]
+    for a in angles:
+        state.append(Field(proto_name(f"{a}_rad", taken), "double", doc=f"{a} angle [rad]"))
+    for a in angles:
+        state.append(Field(proto_name(f"{a}_dot_rad_s", taken), "double",
+                           doc=f"{a} rate [rad/s]"))
+    for a in angles:
+        state.append(Field(proto_name(f"{a}_ref_rad", taken), "double",
+                           doc=f"{a} reference [rad]"))
+    for u in inputs:
+        state.append(Field(proto_name(f"{u}_v", taken), "double",
+                           doc=f"motor {u}: voltage held over the sample before [V]"))
+    for u in inputs:
+        state.append(Field(proto_name(f"{u}_thrust_n", taken), "double",
+                           doc=f"motor {u}: thrust Kf V [N]"))
+    taken = {"t_s", "saturated"}
+    cmd = [Field("t_s", "double", doc="simulation time [s]")]
+    for u in inputs:
+        cmd.append(Field(proto_name(f"{u}_cmd_v", taken), "double",
+                         doc=f"motor {u}: commanded voltage after the limits [V]"))
+    cmd.append(Field("saturated", "bool", doc="the controller's or the rig's limits cut the "
+                     "command"))
+    return (PackedLayout("quadrig.VoltageRigState", state),
+            PackedLayout("quadrig.VoltageCommand", cmd))
+
+
 COMMAND_LAYOUT = PackedLayout("quadrig.RotorCommand", [
     Field("t_s", "double", doc="simulation time [s]"),
     Field("omega_cmd_rad_s", "doubles", 4, doc="commanded rotor speeds after the limits"),
@@ -208,7 +251,7 @@ class TransformTree:
         m = rig.model
         self.model = m
         self.data = mujoco.MjData(m)
-        self.bodies = [rig.body[n] for n in BODIES]
+        self.bodies = [b for _, b in _bodies(rig)]
         self.parents = [int(m.body_parentid[b]) for b in self.bodies]
         self.names = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, b) for b in self.bodies]
         self.parent_names = ["world" if p == 0 else
@@ -329,6 +372,16 @@ def _pb_string(number: int, s: str) -> bytes:
     return varint(number << 3 | 2) + varint(len(b)) + b
 
 
+def _bodies(rig: Any) -> list[tuple[str, int]]:
+    """(name, id) of the bodies the transforms and the scene show: the seed layout's
+    :data:`BODIES`; every body but the world on a voltage rig."""
+    if rig.input_kind == VOLTAGE:
+        m = rig.model
+        return [(mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, b) or f"body{b}", b)
+                for b in range(1, m.nbody)]
+    return [(n, rig.body[n]) for n in BODIES]
+
+
 def scene_update(rig: Rig) -> bytes:
     """The rig's visible geoms as Foxglove primitives, each locked to its body's frame.
 
@@ -338,8 +391,7 @@ def scene_update(rig: Rig) -> bytes:
     m = rig.model
     msg = SceneUpdate()
     G = mujoco.mjtGeom
-    for bname in BODIES:
-        b = rig.body[bname]
+    for bname, b in _bodies(rig):
         geoms = [g for g in range(m.ngeom) if m.geom_bodyid[g] == b and m.geom_rgba[g, 3] > 0]
         if not geoms:
             continue
@@ -432,7 +484,14 @@ class Instrument:
         self._flush_every = max(1, int(math.floor(self.flush_interval_s / self._dt + 1e-9)))
         self._tf_every = max(1, int(round(1.0 / (self.tf_rate_hz * self._dt))))
         self._qpos = np.full((run.n_steps + 1, m.nq), np.nan)
-        self._b = m.actuator_gear[rig.aero, 2].copy()  # thrust = gear_z * ctrl (= Omega^2)
+        self._voltage = rig.input_kind == VOLTAGE
+        if self._voltage:
+            self._state_layout, self._cmd_layout = voltage_layouts(tuple(rig.angle_names),
+                                                                   tuple(rig.input_names))
+            self._b = m.actuator_gear[rig.motor, 2].copy()  # thrust = gear_z * ctrl (= Kf V)
+        else:
+            self._state_layout, self._cmd_layout = STATE_LAYOUT, COMMAND_LAYOUT
+            self._b = m.actuator_gear[rig.aero, 2].copy()  # thrust = gear_z * ctrl (= Omega^2)
         self._tree = TransformTree(rig)
         w = self._w = self._writer()
         ctrl = run.controller
@@ -445,7 +504,8 @@ class Instrument:
             "controller_model": to_json(lumped) if lumped is not None else "null",
             "scenario": to_json(run.scenario),
             "scenario_name": run.scenario.name,
-            "plant_params": to_json(rig.params.as_dict()),
+            "plant_params": to_json(rig.params.as_dict() if hasattr(rig.params, "as_dict")
+                                    else dataclasses.asdict(rig.params)),
             "model_path": str(rig.path),
             "motor_lag": to_json(rig.motor_lag),
             "perturbation": to_json(rig.perturbation),
@@ -460,6 +520,10 @@ class Instrument:
             "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
             "command_line": to_json(sys.argv),
         }
+        if self._voltage:
+            meta.update(input_kind=rig.input_kind, input_names=to_json(list(rig.input_names)),
+                        input_unit=rig.input_unit, angle_names=to_json(list(rig.angle_names)),
+                        rig=rig.name)
         for k, v in self.extra.items():
             meta[str(k)] = v if isinstance(v, str) else to_json(v)
         w.add_metadata(META_RUN, meta)
@@ -471,8 +535,8 @@ class Instrument:
             return w.register_channel(topic, "protobuf", sid, {"fields": json.dumps(docs),
                                                               **meta})
 
-        self._ch_state = channel(TOPIC_STATE, STATE_LAYOUT)
-        self._ch_cmd = channel(TOPIC_COMMAND, COMMAND_LAYOUT)
+        self._ch_state = channel(TOPIC_STATE, self._state_layout)
+        self._ch_cmd = channel(TOPIC_COMMAND, self._cmd_layout)
         sid = w.register_schema("foxglove.FrameTransforms", "protobuf",
                                 file_descriptor_set(FrameTransforms))
         self._ch_tf = w.register_channel(TOPIC_TF, "protobuf", sid)
@@ -506,20 +570,31 @@ class Instrument:
             n = nb - a
             k = np.arange(a, nb, dtype=np.uint64)
             t_ns = k * np.uint64(self._period_ns)
-            rows = STATE_LAYOUT.empty(n)
+            layout = self._state_layout
+            rows = layout.empty(n)
             rows["t_s"] = run.t[a:nb]
             x = run.x[a:nb]
-            for i, name in enumerate(("phi_rad", "theta_rad", "psi_rad", "phi_dot_rad_s",
-                                      "theta_dot_rad_s", "psi_dot_rad_s")):
-                rows[name] = x[:, i]
-            ref = run.ref[a:nb]
-            for i, name in enumerate(("phi_ref_rad", "theta_ref_rad", "psi_ref_rad")):
-                rows[name] = ref[:, i]
-            om = run.omega[a:nb]
-            rows["omega_rad_s"] = om
-            rows["thrust_n"] = thrust_N(self._b, om, run.thrust_scale[a:nb])
-            rows["prop_angle_rad"] = self._qpos[a:nb][:, self._rig.prop_qpos]
-            w.add_messages(self._ch_state, t_ns, rows, STATE_LAYOUT.size)
+            names = [f.name for f in layout.fields]
+            if self._voltage:  # fields in layout order: angles, rates, refs, inputs, thrusts
+                ref = run.ref[a:nb]
+                om = run.omega[a:nb]
+                cols = [x[:, i] for i in range(6)] + [ref[:, i] for i in range(3)] + \
+                    [om[:, j] for j in range(om.shape[1])] + \
+                    [self._b[j] * om[:, j] for j in range(om.shape[1])]
+                for name, col in zip(names[1:], cols):
+                    rows[name] = col
+            else:
+                for i, name in enumerate(("phi_rad", "theta_rad", "psi_rad", "phi_dot_rad_s",
+                                          "theta_dot_rad_s", "psi_dot_rad_s")):
+                    rows[name] = x[:, i]
+                ref = run.ref[a:nb]
+                for i, name in enumerate(("phi_ref_rad", "theta_ref_rad", "psi_ref_rad")):
+                    rows[name] = ref[:, i]
+                om = run.omega[a:nb]
+                rows["omega_rad_s"] = om
+                rows["thrust_n"] = thrust_N(self._b, om, run.thrust_scale[a:nb])
+                rows["prop_angle_rad"] = self._qpos[a:nb][:, self._rig.prop_qpos]
+            w.add_messages(self._ch_state, t_ns, rows, layout.size)
             sel = np.flatnonzero(k % np.uint64(self._tf_every) == 0)
             if final and (not len(sel) or sel[-1] != n - 1):
                 sel = np.append(sel, n - 1)
@@ -529,11 +604,16 @@ class Instrument:
         if b > a:
             n = b - a
             t_ns = np.arange(a, b, dtype=np.uint64) * np.uint64(self._period_ns)
-            rows = COMMAND_LAYOUT.empty(n)
+            layout = self._cmd_layout
+            rows = layout.empty(n)
             rows["t_s"] = run.t[a:b]
-            rows["omega_cmd_rad_s"] = run.omega_cmd[a:b]
+            if self._voltage:
+                for j, f in enumerate(layout.fields[1:-1]):
+                    rows[f.name] = run.omega_cmd[a:b, j]
+            else:
+                rows["omega_cmd_rad_s"] = run.omega_cmd[a:b]
             rows["saturated"] = run.saturated[a:b]
-            w.add_messages(self._ch_cmd, t_ns, rows, COMMAND_LAYOUT.size)
+            w.add_messages(self._ch_cmd, t_ns, rows, layout.size)
             self._emit_info(run, a, b, t_ns)
         self._emitted = b
 

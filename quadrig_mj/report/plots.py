@@ -87,31 +87,37 @@ def plot_recordings(recs: Sequence[Any], path: str | Path, force: bool = False,
         col = _TAB[k % len(_TAB)]
         lab = _label(rec)
         t, x = rec.t, rec.x
+        # the rig's names: the seed's symbols on its rig, else the rig's own (docs/rigs.md)
+        seed = rec.input_kind != "voltage"
+        labels = LABELS if seed else rec.angle_names
+        axes = AXES if seed else tuple(f"{a} rate" for a in rec.angle_names)
+        inputs = (tuple(f"Ω{j + 1}" for j in range(4)) if seed else rec.input_names)
         for i in range(3):
             c = col if many else _TAB[i]
             ls = _STYLES[i] if many else "-"
             ax[0].plot(t, x[:, i], color=c, ls=ls, lw=1.2,
-                       label=(f"{lab}: {LABELS[i]}" if many else LABELS[i]))
+                       label=(f"{lab}: {labels[i]}" if many else labels[i]))
             if rec.reference.size and np.any(rec.reference[:, i] != 0) or not many:
                 ax[0].plot(t, rec.reference[:, i], color=c, ls=(0, (4, 3)), lw=0.8, alpha=0.7,
-                           label=None if many else f"{LABELS[i]} ref")
+                           label=None if many else f"{labels[i]} ref")
             ax[1].plot(t, x[:, 3 + i], color=c, ls=ls, lw=1.0,
-                       label=(f"{lab}: {AXES[i]}̇" if many else f"{AXES[i]}̇"))
+                       label=(f"{lab}: {axes[i]}" if many else axes[i]) if not seed else
+                       (f"{lab}: {AXES[i]}̇" if many else f"{AXES[i]}̇"))
         tc = rec.t_cmd
         dt = float(np.median(np.diff(tc))) if len(tc) > 1 else 0.0
-        for j in range(4):
+        for j in range(rec.omega_cmd.shape[1]):
             c = col if many else _TAB[j]
             ax[2].plot(tc, rec.omega_cmd[:, j], color=c, lw=0.9,
                        label=(f"{lab}" if many and j == 0 else None if many
-                              else f"Ω{j + 1} commanded"))
+                              else f"{inputs[j]} commanded"))
             ax[2].plot(t, rec.omega[:, j], color=c, lw=0.9, ls=":",
-                       label=None if many else f"Ω{j + 1} actual")
+                       label=None if many else f"{inputs[j]} actual")
         shade = col if many else "0.5"
         for n, (a, b) in enumerate(_intervals(tc, rec.saturated, dt)):
             ax[2].axvspan(a, b, color=shade, alpha=0.15, lw=0,
                           label=("saturated" if n == 0 and not many else None))
         model = rec.run.get("controller_model") or rec.run.get("plant_params") or {}
-        for key in ("omega_min", "omega_max"):
+        for key in ("omega_min", "omega_max", "v_min", "v_max"):
             if key in model:
                 ax[2].axhline(float(model[key]), color="k", lw=0.6, ls="--")
         names = ("tau_x", "tau_y", "tau_z")
@@ -125,9 +131,12 @@ def plot_recordings(recs: Sequence[Any], path: str | Path, force: bool = False,
     if not any_torque:
         ax[3].text(0.5, 0.5, "no frame torques recorded by the controller", ha="center",
                    va="center", transform=ax[3].transAxes, color="0.4")
-    ylabels = ("angle [rad]", "rate [rad/s]", "rotor speed [rad/s]", "frame torque [N m]")
+    volts = all(r.input_kind == "voltage" for r in recs)
+    ylabels = ("angle [rad]", "rate [rad/s]",
+               "motor voltage [V]" if volts else "rotor speed [rad/s]", "frame torque [N m]")
     heads = ("angles (dashed: references)", "rates",
-             "rotor speeds: commanded (solid), actual (dotted); shaded: a limit cut the "
+             ("motor voltages" if volts else "rotor speeds")
+             + ": commanded (solid), actual (dotted); shaded: a limit cut the "
              "command; dashed: limits", "frame torques (controller info)")
     for a, yl, h in zip(ax, ylabels, heads):
         a.set_ylabel(yl)

@@ -123,6 +123,11 @@ class HardwareConfig:
         Detect an encoder reading that stays frozen while the board's own prediction says
         the angle moved, and report the prediction instead while it lasts (see
         :class:`Sensors`); needs encoders (``encoder_cpr``).
+    rig_encoders:
+        Quantize the angles with the encoders the rig's description names (counts per
+        revolution after decoding and sign, per angle: ``rig.toml`` ``[encoders]``) instead
+        of ``encoder_cpr``/``encoder_decoding`` (which must then be left unset); the loop
+        substitutes them (:meth:`quadrig_mj.sim.scenario.Scenario.sensing`).
     """
 
     encoder_cpr: int | None = None
@@ -135,6 +140,7 @@ class HardwareConfig:
     command_levels: int | None = None
     command_delay_samples: int = 0
     freeze_guard: bool = False
+    rig_encoders: bool = False
 
     def __post_init__(self) -> None:
         def pos_int(name: str, v: Any, allow_none: bool, minimum: int) -> None:
@@ -165,7 +171,13 @@ class HardwareConfig:
         if not isinstance(self.freeze_guard, bool):
             raise QuadrigError(f"hardware freeze_guard = {self.freeze_guard!r} must be true or "
                                "false")
-        if self.freeze_guard and self.encoder_cpr is None:
+        if not isinstance(self.rig_encoders, bool):
+            raise QuadrigError(f"hardware rig_encoders = {self.rig_encoders!r} must be true or "
+                               "false")
+        if self.rig_encoders and (self.encoder_cpr is not None or self.encoder_decoding != 4):
+            raise QuadrigError("hardware rig_encoders = true takes the rig's encoders: leave "
+                               "encoder_cpr and encoder_decoding unset")
+        if self.freeze_guard and self.encoder_cpr is None and not self.rig_encoders:
             raise QuadrigError("hardware freeze_guard = true needs encoders (set encoder_cpr): "
                                "it tells a frozen count from a still rig")
 
@@ -182,7 +194,8 @@ class HardwareConfig:
 
     @property
     def ideal_sensing(self) -> bool:
-        return (self.encoder_cpr is None and self.angle_noise_std_rad == 0
+        return (self.encoder_cpr is None and not self.rig_encoders
+                and self.angle_noise_std_rad == 0
                 and self.rates == "ideal" and self.rotor_speed_feedback == "measured"
                 and self.rotor_speed_noise_std_rad_s == 0 and not self.freeze_guard)
 

@@ -59,6 +59,8 @@ from quadrig_mj.errors import QuadrigError
 from quadrig_mj.limits import MAX_LOOP_BYTES
 from quadrig_mj.plant.analytic import LumpedParams
 from quadrig_mj.plant.model import Rig, load_nominal_params
+from quadrig_mj.plant.params import ANGLE_JOINTS, MOTORS
+from quadrig_mj.plant.voltage import VOLTAGE
 from quadrig_mj.plant.rotor import aero_rows, drive_rows
 from quadrig_mj.sim.faults import ANGLES, FaultPlan
 from quadrig_mj.sim import kernels
@@ -100,6 +102,12 @@ class Result:
     for regulation, None only in results built by hand, meaning zero) and the tracking
     error is ``x - ref``; ``events`` lists (time [s], text) of faults starting and ending. With
     ``keep="metrics"`` the sensed values, board output and info are not kept (None, {}).
+
+    The rig's input kind decides what the input columns hold: rotor speeds [rad/s] on a
+    rotor-speed rig; on a voltage rig the motor voltages [V] (``omega_cmd`` the command
+    after the limits, ``omega`` the voltage held during the sample before, ``omega_out``
+    what the motors got): :attr:`input_names` (the rig's actuators, in input order) and
+    :attr:`input_unit` say which, :attr:`angle_names` names the state's three angles.
     """
 
     scenario: Scenario
@@ -117,6 +125,15 @@ class Result:
     omega_out: np.ndarray | None = None
     events: list[tuple[float, str]] = field(default_factory=list)
     ref: np.ndarray | None = None
+    input_kind: str = "rotor-speed"
+    input_names: tuple[str, ...] = MOTORS
+    input_unit: str = "rad/s"
+    angle_names: tuple[str, str, str] = ANGLE_JOINTS
+
+    @property
+    def u_cmd(self) -> np.ndarray:
+        """The commanded input after the limits (N, 4) [:attr:`input_unit`]: ``omega_cmd``."""
+        return self.omega_cmd
 
     def __post_init__(self) -> None:
         self.status, self.message = verdict(self)  # the one definition of success
@@ -442,12 +459,20 @@ class Loop:
                                "(quadrig_mj/limits.py): run fewer or shorter runs at once")
 
         # ---- the engine: the seed's equations, or one batch with each run on its own model
-        # if plants differ
-        key = mujoco.mj_name2id(m0, mujoco.mjtObj.mjOBJ_KEY, "hover")
-        if key < 0:
-            raise QuadrigError(f"model {rig0.path} lacks keyframe 'hover'")
-        params = [r.params for r in self.rigs]
-        self.ff = np.array([p.d / p.kv for p in params])[:, None]  # servo drag feed-forward
+        # if plants differ. The input kind decides the law between the command and ctrl:
+        # rotor speed -> the rotor law (speed servos with drag feed-forward, aero ctrl from
+        # the propellers' speeds); voltage -> the command is ctrl (no propellers, ff = 0).
+        self.input_kind = rig0.input_kind
+        self._voltage = self.input_kind == VOLTAGE
+        if self._voltage:
+            key = rig0.key
+            self.ff = np.zeros((n, 1))
+        else:
+            key = mujoco.mj_name2id(m0, mujoco.mjtObj.mjOBJ_KEY, "hover")
+            if key < 0:
+                raise QuadrigError(f"model {rig0.path} lacks keyframe 'hover'")
+            params = [r.params for r in self.rigs]
+            self.ff = np.array([p.d / p.kv for p in params])[:, None]  # servo drag feed-forward
         eng: SeedEngine | _RotorLaw | wholerun.DatasEngine
         if self.scenarios[0].plant_model == SEED_EQUATIONS:
             eng = SeedEngine(self.rigs, self.substeps)
@@ -471,16 +496,23 @@ class Loop:
         eng.forward()
 
         # ---- per-run constants
-        lims = np.array([[r.joint_range(j) for j in ("phi", "theta", "psi")] for r in self.rigs])
+        lims = np.array([r.state_ranges() for r in self.rigs])
         self.lo, self.hi = lims[:, :, 0], lims[:, :, 1]
         self.hold = np.array([sc.stops == "hold" for sc in self.scenarios])
         self.sat_limit = np.array([math.inf if sc.max_saturation_s is None
                                    else sc.max_saturation_s / self.period_s
                                    for sc in self.scenarios])
-        self.frame_body = rig0.body["frame"]
+        self.frame_body = rig0.frame_body
         self.eps_t = 0.5 * m0.opt.timestep
-        omega0 = self.qvel[:, self.iprop].copy()
-        hw = [sc.hardware for sc in self.scenarios]
+        omega0 = self._inputs().copy()
+        sensing = [sc.sensing() for sc in self.scenarios]
+        hw = [h for h, _ in sensing]
+        #: (N, 6) the encoders' signs on the angles and rates (None: all +1): the sensors
+        #: read sign * angle, the controllers get sign * reading (the count's direction).
+        self._enc_sign: np.ndarray | None = None
+        if any(sg is not None for _, sg in sensing):
+            self._enc_sign = np.array([np.tile(np.ones(3) if sg is None else sg, 2)
+                                       for _, sg in sensing])
         rngs = [np.random.default_rng(sc.seed) if sc.rng_seed is not None else None
                 for sc in self.scenarios]
         models = [controllers_model(sc) if sc.hardware.freeze_guard else None
@@ -489,9 +521,9 @@ class Loop:
                 else 0.0 for sc in self.scenarios]
         self.sensors = Sensors(hw, self.period_s, rngs, N + 1, models, lags,  # + final sample
                                (self.lo, self.hi))
-        self.sensors.reset(x0)
-        self.actuators = Actuators(hw, np.array([p.omega_min for p in params]),
-                                   np.array([p.omega_max for p in params]), omega0, N)
+        self.sensors.reset(x0 if self._enc_sign is None else x0 * self._enc_sign)
+        self.actuators = Actuators(hw, np.array([r.input_limits[0] for r in self.rigs]),
+                                   np.array([r.input_limits[1] for r in self.rigs]), omega0, N)
         self.faults = FaultPlan([sc.faults for sc in self.scenarios], self.period_s,
                                 self.eps_t, self.n_steps)
         self.omega_sent = omega0
@@ -538,6 +570,11 @@ class Loop:
         self._sat = np.zeros(n, dtype=bool)
 
     # ------------------------------------------------------------------ stepping
+    def _inputs(self) -> np.ndarray:
+        """(N, 4) the inputs as they act now: the propellers' speeds [rad/s] on a
+        rotor-speed rig, the ctrl the command wrote (the voltages held) on a voltage rig."""
+        return self.ctrl[:, self.imotor] if self._voltage else self.qvel[:, self.iprop]
+
     def observe(self, fresh: bool = False) -> tuple[float, np.ndarray, np.ndarray]:
         """Sample ``k``: apply the faults due, record the true state, return ``(t, x_sensed
         (N, 6), omega_sensed (N, 4))``. Rows of ended runs repeat their last values unless
@@ -554,14 +591,19 @@ class Loop:
             x, om = self.x[k], self.omega[k]
             x[:, :3] = self.qpos[:, self.iq]
             x[:, 3:] = self.qvel[:, self.iv]
-            om[:] = self.qvel[:, self.iprop]
+            om[:] = self._inputs()
         else:
             x = np.concatenate([self.qpos[:, self.iq], self.qvel[:, self.iv]], axis=1)
-            om = self.qvel[:, self.iprop]
+            om = self._inputs()
             act = self.active
             self.x[k, act], self.omega[k, act] = x[act], om[act]
         was = self.sensors.guarded
-        xs, oms = self.sensors.measure(k, x, om, self.omega_sent, self.faults.frozen)
+        if self._enc_sign is None:
+            xs, oms = self.sensors.measure(k, x, om, self.omega_sent, self.faults.frozen)
+        else:
+            xs, oms = self.sensors.measure(k, x * self._enc_sign, om, self.omega_sent,
+                                           self.faults.frozen)
+            xs = xs * self._enc_sign
         if self.sensors.any_guard:
             self._guard_events(k, t, was, self.sensors.guarded)
         if not (self._all_active or fresh):
@@ -658,7 +700,8 @@ class Loop:
             else:
                 self.x[k + 1, i, :3] = q[i, self.iq]
                 self.x[k + 1, i, 3:] = v[i, self.iv]
-                self.omega[k + 1, i] = v[i, self.iprop]
+                self.omega[k + 1, i] = (self.ctrl[i, self.imotor] if self._voltage
+                                        else v[i, self.iprop])
 
     def _end(self, i: int, n_done: int, status: str, message: str) -> None:
         self.active[i] = False
@@ -686,7 +729,10 @@ class Loop:
                       status=self.status[i], message=self.message[i],
                       x_sensed=rows(self.x_sensed, n), omega_sensed=rows(self.omega_sensed, n),
                       omega_out=rows(self.omega_out, n), events=list(self.faults.events[i]),
-                      ref=(np.zeros((n + 1, 6)) if self.ref is None else rows(self.ref, n + 1)))
+                      ref=(np.zeros((n + 1, 6)) if self.ref is None else rows(self.ref, n + 1)),
+                      input_kind=self.input_kind, input_names=tuple(self.rigs[i].input_names),
+                      input_unit=self.rigs[i].input_unit,
+                      angle_names=tuple(self.rigs[i].angle_names))
 
 
     def _info(self, i: int, info: dict[str, np.ndarray] | None) -> dict[str, np.ndarray]:

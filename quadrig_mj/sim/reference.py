@@ -13,6 +13,11 @@ components, each starting at ``start_s`` [s] (zero before it):
     ``amplitude_rad * sin(2 pi frequency_hz (t - start_s) + phase_rad)`` from ``start_s``
     on, minus its value at ``start_s`` (so it starts from zero without a jump); add a
     :class:`Step` for an offset.
+:class:`Square`
+    ``+amplitude_rad`` for the first half of each period ``1 / frequency_hz`` from
+    ``start_s`` (shifted by ``phase_rad``: the square of ``sin(2 pi f (t - start_s) +
+    phase_rad)``, + where it is >= 0), ``-amplitude_rad`` for the second half; rate 0 (its
+    jumps carry no reference rate, as a step's). The courseware's square-wave references.
 :class:`Table`
     piecewise-linear through the points ``(start_s + times_s[j], values_rad[j])``, held at
     the last value after the last point and zero before ``start_s``; the first value is
@@ -100,6 +105,23 @@ class Sine:
 
 
 @dataclass(frozen=True)
+class Square:
+    """``+-amplitude_rad`` square wave of ``frequency_hz`` from ``start_s`` (module doc)."""
+
+    amplitude_rad: float
+    frequency_hz: float
+    start_s: float = 0.0
+    phase_rad: float = 0.0
+
+    def values(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        on = t >= self.start_s
+        cycles = self.frequency_hz * (t - self.start_s) + self.phase_rad / (2.0 * math.pi)
+        first = (cycles - np.floor(cycles)) < 0.5
+        v = np.where(first, self.amplitude_rad, -self.amplitude_rad)
+        return np.where(on, v, 0.0), np.zeros_like(t)
+
+
+@dataclass(frozen=True)
 class Table:
     """Piecewise-linear through ``(start_s + times_s[j], values_rad[j])`` (module doc).
 
@@ -144,7 +166,7 @@ class Table:
         return np.where(on, v, 0.0), np.where(on, r, 0.0)
 
 
-Component = Union[Step, Ramp, Sine, Table]
+Component = Union[Step, Ramp, Sine, Square, Table]
 
 
 @dataclass(frozen=True)
@@ -159,26 +181,28 @@ class Reference:
         for name in ANGLES:
             comps = getattr(self, name)
             if not isinstance(comps, tuple) or not all(
-                    isinstance(c, (Step, Ramp, Sine, Table)) for c in comps):
+                    isinstance(c, (Step, Ramp, Sine, Square, Table)) for c in comps):
                 raise QuadrigError(f"reference {name} = {comps!r} must be a tuple of Step, "
-                                   "Ramp, Sine or Table")
+                                   "Ramp, Sine, Square or Table")
 
     @property
     def is_zero(self) -> bool:
         """True for regulation (no component on any angle)."""
         return not (self.phi or self.theta or self.psi)
 
-    def describe(self) -> str:
-        """One line, e.g. ``psi: step 0.5 rad at 1 s`` (``regulation to zero`` if none)."""
+    def describe(self, names: tuple[str, ...] = ANGLES) -> str:
+        """One line, e.g. ``psi: step 0.5 rad at 1 s`` (``regulation to zero`` if none);
+        ``names``: what to call the three angles (the rig's state names)."""
         if self.is_zero:
             return "regulation to zero"
-        names = {Step: "step", Ramp: "ramp", Sine: "sine", Table: "table"}
+        kinds = {Step: "step", Ramp: "ramp", Sine: "sine", Square: "square", Table: "table"}
         parts = []
-        for a in ANGLES:
+        for a, shown in zip(ANGLES, names):
             for c in getattr(self, a):
                 what = (f"step {c.size_rad:g} rad" if isinstance(c, Step)
-                        else names[type(c)])
-                parts.append(f"{a}: {what} at {c.start_s:g} s")
+                        else f"square +-{c.amplitude_rad:g} rad, {c.frequency_hz:g} Hz"
+                        if isinstance(c, Square) else kinds[type(c)])
+                parts.append(f"{shown}: {what} at {c.start_s:g} s")
         return ", ".join(parts)
 
     def evaluate(self, t: np.ndarray | float) -> np.ndarray:
@@ -215,24 +239,29 @@ KINDS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
     "step": (("size_rad",), ("start_s",)),
     "ramp": (("rate_rad_s",), ("start_s", "end_s")),
     "sine": (("amplitude_rad", "frequency_hz"), ("start_s", "phase_rad")),
+    "square": (("amplitude_rad", "frequency_hz"), ("start_s", "phase_rad")),
     "table": (("file",), ("start_s", "time_column", "column")),
 }
 
 
-def parse_reference(table: object, where: str, base_dir=None) -> Reference:
+def parse_reference(table: object, where: str, base_dir=None,
+                    roles: tuple[str, ...] | None = None) -> Reference:
     """A scenario's ``[reference]`` table (docs/references.md) as a :class:`Reference`.
 
-    Each of ``phi``, ``theta``, ``psi`` is one component table or an array of them
-    (``[[reference.psi]]``); every key is checked, unknown keys are refused.
+    Each of ``phi``, ``theta``, ``psi`` (the state's first, second, third angle) is one
+    component table or an array of them (``[[reference.psi]]``); on a rig whose state
+    angles are named by ``roles`` (e.g. ``yaw, pitch, roll``: ``rig.toml`` ``model.state``)
+    those names are the keys instead. Every key is checked, unknown keys are refused.
     """
     from pathlib import Path
 
     if not isinstance(table, dict):
         raise QuadrigError(f"{where}: reference = {table!r} must be a table")
+    keys = tuple(roles) if roles is not None else ANGLES
     for k in table:
-        if k not in ANGLES:
+        if k not in keys:
             raise QuadrigError(f"{where}: unknown key 'reference.{k}' (known: "
-                               f"{', '.join('reference.' + a for a in ANGLES)})")
+                               f"{', '.join('reference.' + a for a in keys)})")
     out: dict[str, tuple[Component, ...]] = {}
     for name, spec in table.items():
         items = spec if isinstance(spec, list) else [spec]
@@ -240,7 +269,7 @@ def parse_reference(table: object, where: str, base_dir=None) -> Reference:
         for j, item in enumerate(items):
             key = f"reference.{name}" + (f"[{j}]" if isinstance(spec, list) else "")
             comps.append(_component(item, where, key, name, base_dir, Path))
-        out[name] = tuple(comps)
+        out[ANGLES[keys.index(name)]] = tuple(comps)
     return Reference(**out)
 
 
@@ -273,6 +302,13 @@ def _component(item: object, where: str, key: str, angle: str, base_dir, Path) -
                                    f"{start!r}")
         return Ramp(rate_rad_s=_finite(where, f"{key}.rate_rad_s", item["rate_rad_s"]),
                     start_s=start, end_s=end)
+    if kind == "square":
+        return Square(amplitude_rad=_finite(where, f"{key}.amplitude_rad",
+                                            item["amplitude_rad"]),
+                      frequency_hz=_finite(where, f"{key}.frequency_hz", item["frequency_hz"],
+                                           positive=True),
+                      start_s=start,
+                      phase_rad=_finite(where, f"{key}.phase_rad", item.get("phase_rad", 0.0)))
     if kind == "sine":
         return Sine(amplitude_rad=_finite(where, f"{key}.amplitude_rad", item["amplitude_rad"]),
                     frequency_hz=_finite(where, f"{key}.frequency_hz", item["frequency_hz"],

@@ -7,8 +7,12 @@ decides them are in :mod:`quadrig_mj.sim.verdict`; they are re-exported here.
 
 from __future__ import annotations
 
+import dataclasses
+import functools
 import math
+import os
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -16,7 +20,13 @@ import numpy as np
 from quadrig_mj.errors import QuadrigError
 from quadrig_mj.limits import check_horizon
 from quadrig_mj.plant.analytic import LumpedParams
-from quadrig_mj.plant.model import Perturbation, Rig, load_nominal_params, load_rig
+from quadrig_mj.plant.model import (DEFAULT_MODEL, Perturbation, Rig, load_nominal_params,
+                                    load_rig)
+from quadrig_mj.plant.params import ANGLE_JOINTS, ROTOR_SPEED
+from quadrig_mj.plant.rigdesc import (RigDescription, VoltageRig, check_rotor_speed, default_rig,
+                                      encoders_in_state_order, load_rig_folder,
+                                      read_description)
+from quadrig_mj.plant.voltage import VOLTAGE, VoltageRigParams
 from quadrig_mj.sim.faults import Fault, Recovery, RotorFault, SensorDropout, TorqueDisturbance
 from quadrig_mj.sim.hardware import HardwareConfig
 from quadrig_mj.sim.reference import Reference
@@ -60,6 +70,14 @@ class Scenario:
     ``reference`` is what the angles should follow (:class:`~quadrig_mj.sim.reference.Reference`;
     the default, zero, is regulation to level); it must stay inside the joint ranges over the
     horizon (:meth:`check_initial_angles`).
+
+    ``rig`` is the folder of the rig (``rig.toml``; docs/rigs.md), ``None`` for the default
+    rig (the seed's); set it with :func:`rig_fields`. A rotor-speed rig's MJCF is also
+    ``model_path`` (the seed's plant code reads it); a voltage rig is compiled from its
+    folder and has no motor lag, rotor faults, freeze guard or seed-equations plant
+    (refused), and of the ``[plant]`` factors only ``b`` and ``d``, which scale its thrust
+    and torque constants Kf and Kt. The state's three angles, the initial angles and the
+    reference columns are in the rig's state order (``rig.toml`` ``model.state``).
     """
 
     name: str = "nominal"
@@ -81,6 +99,7 @@ class Scenario:
     reference: Reference = field(default_factory=Reference)
     plant_model: str = MUJOCO
     criteria: Criteria = field(default_factory=Criteria)
+    rig: str | None = None
 
     def __post_init__(self) -> None:
         def finite_pos(name: str, v: Any) -> None:
@@ -136,6 +155,7 @@ class Scenario:
             raise QuadrigError(f"scenario {self.name}: seed = {self.seed!r} must be an "
                                "integer >= 0")
         self._check_plant_model()
+        self._check_rig()
         check_horizon(f"scenario {self.name}", self.duration_s,
                       math.ceil(self.duration_s / self.control_period_s - 1e-9))
 
@@ -155,6 +175,72 @@ class Scenario:
             if isinstance(f, (RotorFault, TorqueDisturbance)):
                 raise QuadrigError(f"{where} cannot model the {type(f).__name__} at "
                                    f"t = {f.start_s} s (only sensor dropouts)")
+
+    def _check_rig(self) -> None:
+        """What a voltage rig cannot have (class doc)."""
+        if self.rig is None:
+            return
+        if not isinstance(self.rig, str) or not self.rig:
+            raise QuadrigError(f"scenario {self.name}: rig = {self.rig!r} must be a rig "
+                               "folder's path")
+        if self.input_kind != VOLTAGE:
+            return
+        where = f"scenario {self.name}: rig {self.rig_name} (input kind {VOLTAGE})"
+        if self.plant_model != MUJOCO:
+            raise QuadrigError(f"{where} has no seed-equations plant: plant_model = "
+                               f"{self.plant_model!r}")
+        if self.motor_lag:
+            raise QuadrigError(f"{where} has no motor lag: set motor_lag = false")
+        p = self.perturbation
+        if p.inertia != (1.0, 1.0, 1.0) or p.jp != 1.0:
+            raise QuadrigError(f"{where} takes only the [plant] factors b and d (they scale "
+                               f"its Kf and Kt); inertia = {list(p.inertia)}, jp = {p.jp}")
+        if self.hardware.freeze_guard:
+            raise QuadrigError(f"{where} has no freeze guard (it predicts rotor-speed "
+                               "dynamics)")
+        for f in self.faults:
+            if isinstance(f, RotorFault):
+                raise QuadrigError(f"{where} cannot model the rotor fault at t = "
+                                   f"{f.start_s} s (no rotors)")
+
+    @property
+    def rig_description(self) -> RigDescription:
+        """The rig's description (``rig.toml``; the default rig's when ``rig`` is None)."""
+        return _description(self.rig if self.rig is not None else default_rig())
+
+    @property
+    def input_kind(self) -> str:
+        """The rig's input kind (``"rotor-speed"`` for the default rig)."""
+        return ROTOR_SPEED if self.rig is None else self.rig_description.kind
+
+    @property
+    def rig_name(self) -> str:
+        """The rig's name (``rig.toml``)."""
+        return self.rig_description.name
+
+    @property
+    def angle_names(self) -> tuple[str, str, str]:
+        """The names of the state's three angles: the seed's ``phi, theta, psi`` on a
+        rotor-speed rig, the roles in state order (e.g. ``yaw, pitch, roll``) on a voltage
+        rig."""
+        return ANGLE_JOINTS if self.input_kind == ROTOR_SPEED else self.rig_description.state
+
+    def sensing(self) -> tuple[HardwareConfig, np.ndarray | None]:
+        """The sensors' configuration with ``rig_encoders`` resolved, and the encoders'
+        signs (3,) in state order (None: every sign +1)."""
+        hw = self.hardware
+        if not hw.rig_encoders:
+            return hw, None
+        enc = encoders_in_state_order(self.rig_description)
+        cprs = {c for c, _ in enc}
+        if len(cprs) > 1:
+            raise QuadrigError(f"scenario {self.name}: rig {self.rig_name}'s encoders have "
+                               f"different counts per revolution {sorted(cprs)}; the "
+                               "sensor model quantizes the three angles alike")
+        hw = dataclasses.replace(hw, rig_encoders=False, encoder_cpr=cprs.pop(),
+                                 encoder_decoding=1)
+        signs = np.array([float(sg) for _, sg in enc])
+        return hw, (None if (signs == 1.0).all() else signs)
 
     @property
     def rng_seed(self) -> int | None:
@@ -181,22 +267,29 @@ class Scenario:
                                f"whole multiple of control_period_s = {self.control_period_s}")
         return k
 
-    def build_rig(self) -> Rig:
-        """The plant: the model file with this scenario's perturbation and motor lag."""
-        rig = load_rig(self.model_path, motor_lag=self.motor_lag,
-                       perturbation=self.perturbation)
+    def build_rig(self) -> Rig | VoltageRig:
+        """The plant: the rig (a voltage rig's folder, else the model file with this
+        scenario's perturbation and motor lag)."""
+        if self.input_kind == VOLTAGE:
+            p = self.perturbation
+            rig: Rig | VoltageRig = load_rig_folder(  # type: ignore[assignment]
+                self.rig, edit=None if p.is_identity else _scale_voltage_gears(p.b, p.d))
+        else:
+            rig = load_rig(self.model_path, motor_lag=self.motor_lag,
+                           perturbation=self.perturbation)
         if self.timestep_s is not None:
             rig.model.opt.timestep = self.timestep_s
         self.check_initial_angles(rig)
         return rig
 
-    def check_initial_angles(self, rig: Rig) -> None:
+    def check_initial_angles(self, rig: Rig | VoltageRig) -> None:
         """The initial attitude, and the reference at every sample time, must lie strictly
         inside ``rig``'s joint ranges."""
-        ranges = {name: rig.joint_range(name) for name in ("phi", "theta", "psi")}
+        ranges = dict(zip(("phi", "theta", "psi"), rig.state_ranges()))
         for name, a in zip(("phi", "theta", "psi"), self.initial_angles_rad):
             lo, hi = ranges[name]
             if not (lo < a < hi):
+                name = self.angle_names[("phi", "theta", "psi").index(name)]
                 raise QuadrigError(f"scenario {self.name}: initial {name} = {a} rad is outside "
                                    f"the joint range ({lo:.4f}, {hi:.4f}) rad")
         self.check_reference(ranges)
@@ -214,15 +307,92 @@ class Scenario:
     @property
     def plant_key(self) -> tuple:
         """What the compiled plant depends on (runs with equal keys share one ``MjModel``)."""
-        return (self.model_path, self.motor_lag, self.perturbation, self.timestep_s)
+        return (self.model_path, self.motor_lag, self.perturbation, self.timestep_s, self.rig)
 
     @property
     def layout_key(self) -> tuple:
         """What the plant's data layout depends on (one ``mujoco.batch`` holds one layout;
         one loop, one plant model)."""
-        return (self.model_path, self.motor_lag, self.plant_model)
+        return (self.model_path, self.motor_lag, self.plant_model, self.rig)
+
+    def nominal_ranges(self) -> dict[str, tuple[float, float]]:
+        """The unperturbed rig's joint ranges, keyed by the reference's column names
+        ``phi, theta, psi`` (the state's three angles in order)."""
+        if self.input_kind == VOLTAGE:
+            return dict(zip(("phi", "theta", "psi"), nominal_rig(self.rig).state_ranges()))
+        from quadrig_mj.plant.model import load_nominal_joint_ranges
+        return load_nominal_joint_ranges(self.model_path)
+
+    def nominal_timestep(self) -> float:
+        """The physics step the rig's MJCF gives (before ``timestep_s``) [s]."""
+        if self.input_kind == VOLTAGE:
+            return nominal_rig(self.rig).params.timestep_s
+        return load_nominal_params(self.model_path).timestep_s
 
 
-def controllers_model(scenario: Scenario) -> LumpedParams:
-    """What the controllers know: the lumped parameters of the *unperturbed* MJCF."""
+def controllers_model(scenario: Scenario) -> LumpedParams | VoltageRigParams:
+    """What the controllers know: the parameters of the *unperturbed* rig -- the lumped
+    parameters of a rotor-speed MJCF, the read-back parameters of a voltage rig."""
+    if scenario.input_kind == VOLTAGE:
+        return nominal_rig(scenario.rig).params
     return LumpedParams.from_rig(load_nominal_params(scenario.model_path))
+
+
+def _scale_voltage_gears(kf: float, kt: float) -> Any:
+    """An ``MjSpec`` edit scaling every actuator's thrust gear by ``kf`` and its torque gear
+    by ``kt`` (a voltage rig's ``[plant]`` factors b and d)."""
+    def edit(spec: Any) -> None:
+        for a in spec.actuators:
+            g = np.array(a.gear, dtype=float)
+            g[2] *= kf
+            g[5] *= kt
+            a.gear = g
+    return edit
+
+
+def operating_input(model: LumpedParams | VoltageRigParams) -> float:
+    """The input about which ``effort_about_hover`` is measured
+    (:func:`quadrig_mj.sim.metrics.compute`): the hover speed of a rotor-speed model [rad/s], 0 V on a voltage rig (its keyframe's)."""
+    if getattr(model, "input_kind", ROTOR_SPEED) == VOLTAGE:
+        return 0.0
+    return model.omega_hover  # type: ignore[union-attr]
+
+
+def rig_fields(name_or_path: str | os.PathLike[str]) -> dict[str, Any]:
+    """The :class:`Scenario` fields that select a rig (``seed``, ``hover``, a folder or its
+    ``rig.toml``): ``rig`` (the folder, None for the default rig) and ``model_path`` (a
+    rotor-speed rig's MJCF; None for the default model). One line naming a bad value."""
+    desc = read_description(name_or_path)
+    if desc.kind == ROTOR_SPEED:
+        check_rotor_speed(desc)
+        default = desc.folder.resolve() == read_description(default_rig()).folder.resolve()
+        same = Path(desc.mjcf).resolve() == Path(DEFAULT_MODEL).resolve()
+        return {"rig": None if default else str(desc.folder),
+                "model_path": None if same else str(desc.mjcf)}
+    return {"rig": str(desc.folder), "model_path": None}
+
+
+def _mtimes(folder: str) -> tuple[float, ...]:
+    d = read_description(folder)
+    return tuple(os.stat(p).st_mtime_ns for p in (d.source, d.mjcf))
+
+
+@functools.lru_cache(maxsize=32)
+def _description_at(folder: str, stamp: tuple[float, ...]) -> RigDescription:
+    return read_description(folder)
+
+
+def _description(folder: str) -> RigDescription:
+    return _description_at(folder, _mtimes(folder))
+
+
+@functools.lru_cache(maxsize=16)
+def _nominal_at(folder: str, stamp: tuple[float, ...]) -> VoltageRig:
+    rig = load_rig_folder(folder)
+    assert isinstance(rig, VoltageRig)
+    return rig
+
+
+def nominal_rig(folder: str) -> VoltageRig:
+    """The unperturbed voltage rig of ``folder`` (compiled once per file version)."""
+    return _nominal_at(folder, _mtimes(folder))

@@ -9,6 +9,9 @@ A scenario file holds everything that defines a run except (optionally) the cont
     control_period_s = 0.001         # [s], a whole multiple of the physics step
     motor_lag = false                # first-order motor lag (models/rig.xml)
     model = "../models/rig.xml"      # optional MJCF, relative to this file
+    rig = "hover"                    # optional rig: a built-in (seed, hover) or a folder
+                                     # relative to this file (docs/rigs.md); --rig overrides
+                                     # only a scenario that names none
     plant_model = "mujoco"           # or "seed-equations": the seed's eqs. 2.1-2.3 as the
                                      # plant (quadrig_mj.sim.loop.SeedEngine)
 
@@ -59,10 +62,10 @@ from quadrig_mj.errors import QuadrigError
 from quadrig_mj.outputs import open_regular
 from quadrig_mj.limits import MAX_EXTENDS_DEPTH, MAX_SCENARIO_BYTES, MAX_TOML_DEPTH, check_horizon
 from quadrig_mj.sim.faults import REALISM_KEYS, from_table, realism_from_tables
-from quadrig_mj.plant.model import Perturbation, load_nominal_joint_ranges, load_nominal_params
+from quadrig_mj.plant.model import Perturbation
 from quadrig_mj.sim.reference import Reference, parse_reference
 from quadrig_mj.resources import SCENARIOS, package_dir
-from quadrig_mj.sim.scenario import MUJOCO, Scenario, controllers_model  # noqa: F401
+from quadrig_mj.sim.scenario import MUJOCO, Scenario, controllers_model, rig_fields  # noqa: F401
 from quadrig_mj.sim.verdict import Criteria
 
 #: Directory of the built-in scenarios (``scenarios/``, package data).
@@ -79,7 +82,7 @@ BUILTINS = PAPER + PAPER_SEED + (REALISTIC,) + FAULTS + REFERENCES
 
 _TOP = {"name", "description", "duration_s", "timestep_s", "control_period_s", "motor_lag",
         "model", "initial", "plant", "controller", "reference", "plant_model",
-        "criteria"} | REALISM_KEYS
+        "criteria", "rig"} | REALISM_KEYS
 _INITIAL = {"angles_rad", "rates_rad_s"}
 _PLANT = {"inertia", "jp", "b", "d"}
 _CONTROLLER = {"name", "config"}
@@ -120,8 +123,40 @@ class ScenarioSpec:
             changes["plant_model"] = plant_model
         sc = dataclasses.replace(self.scenario, **changes)
         check_timing(sc)
-        sc.check_reference(load_nominal_joint_ranges(sc.model_path))
+        sc.check_reference(sc.nominal_ranges())
         return dataclasses.replace(self, scenario=sc)
+
+    #: The rig the scenario file names (``rig = ...``), None if it names none.
+    file_rig: str | None = None
+
+    def with_rig(self, rig: str | os.PathLike[str] | None) -> "ScenarioSpec":
+        """A copy on the rig ``rig`` (``seed``, ``hover``, a folder or its ``rig.toml``;
+        None: unchanged), checked again. A scenario file that names a rig runs on that rig
+        only (its angles and reference are written in that rig's state order)."""
+        if rig is None:
+            return self
+        fields = rig_fields(rig)
+        if self.file_rig is not None:
+            mine = rig_fields(self.file_rig)
+            if mine != fields:
+                raise QuadrigError(f"scenario {self.name} is written for rig "
+                                   f"{self.scenario.rig_name}, not --rig {os.fspath(rig)}")
+            return self
+        sc = dataclasses.replace(self.scenario, **fields)
+        check_timing(sc)
+        sc.check_initial_angles(sc.build_rig() if sc.input_kind == "voltage" else _Ranges(sc))
+        return dataclasses.replace(self, scenario=sc)
+
+
+class _Ranges:
+    """A rotor-speed rig's nominal joint ranges in the shape :meth:`Scenario.check_initial_angles`
+    reads (without compiling the plant)."""
+
+    def __init__(self, sc: Scenario) -> None:
+        self._r = sc.nominal_ranges()
+
+    def state_ranges(self) -> list[tuple[float, float]]:
+        return [self._r[n] for n in ("phi", "theta", "psi")]
 
 
 def builtin_path(name: str) -> Path:
@@ -239,7 +274,20 @@ def parse_scenario(data: Mapping[str, Any], *, source: str = "<scenario>",
     period = _positive(data, "control_period_s", where, required=True)
     motor_lag = _bool(data, "motor_lag", where, False)
     plant_model = _string(data, "plant_model", where, MUJOCO)  # value checked by Scenario
-    model_path = None
+    rig: dict[str, Any] = {}
+    file_rig = None
+    if "rig" in data:
+        r = _string(data, "rig", where, "")
+        rp = Path(r)
+        file_rig = (str(base_dir / rp) if base_dir is not None and not rp.is_absolute()
+                    and (base_dir / rp).exists() else r)
+        try:
+            rig = rig_fields(file_rig)
+        except QuadrigError as e:
+            raise QuadrigError(f"{where}: rig = {r!r}: {e}") from None
+        if "model" in data:
+            raise QuadrigError(f"{where}: give either rig or model, not both")
+    model_path = rig.get("model_path")
     if "model" in data:
         m = _string(data, "model", where, "")
         mp = Path(m)
@@ -258,18 +306,22 @@ def parse_scenario(data: Mapping[str, Any], *, source: str = "<scenario>",
                                   positive=True) or (1.0, 1.0, 1.0)}
     for k in ("jp", "b", "d"):
         factors[k] = _positive(plant, k, where, required=False, prefix="plant.") or 1.0
-    reference = (parse_reference(data["reference"], where, base_dir) if "reference" in data
-                 else Reference())
+    roles = None
+    if rig.get("rig") is not None:
+        from quadrig_mj.plant.rigdesc import read_description
+        roles = read_description(rig["rig"]).state
+    reference = (parse_reference(data["reference"], where, base_dir, roles=roles)
+                 if "reference" in data else Reference())
     criteria = (from_table(Criteria, data["criteria"], f"{where}: [criteria]")
                 if "criteria" in data else Criteria())
     scenario = Scenario(name=name, initial_angles_rad=angles, initial_rates_rad_s=rates,
                         duration_s=duration, timestep_s=timestep, control_period_s=period,
                         perturbation=Perturbation(**factors), motor_lag=motor_lag,
                         model_path=model_path, description=description, reference=reference,
-                        plant_model=plant_model, criteria=criteria,
+                        plant_model=plant_model, criteria=criteria, rig=rig.get("rig"),
                         **realism_from_tables(dict(data), where))
     check_timing(scenario)
-    scenario.check_reference(load_nominal_joint_ranges(scenario.model_path))
+    scenario.check_reference(scenario.nominal_ranges())
     controller, config = None, {}
     if "controller" in data:
         ctl = _table(data, "controller", where, required=True)
@@ -280,13 +332,13 @@ def parse_scenario(data: Mapping[str, Any], *, source: str = "<scenario>",
         config = dict(_table(ctl, "config", where, required=False, prefix="controller."))
         _check_controller(controller, config, where)
     return ScenarioSpec(scenario=scenario, controller=controller, controller_config=config,
-                        source=source)
+                        source=source, file_rig=file_rig)
 
 
 def check_timing(scenario: Scenario) -> None:
     """Control period a whole multiple of the physics step, horizon of the control period."""
     dt = (scenario.timestep_s if scenario.timestep_s is not None
-          else load_nominal_params(scenario.model_path).timestep_s)
+          else scenario.nominal_timestep())
     scenario.substeps(dt)
     check_horizon(f"scenario {scenario.name}", scenario.duration_s, scenario.control_steps())
 

@@ -54,6 +54,7 @@ from quadrig_controllers.sliding_mode import SlidingModeController
 from quadrig_controllers.torque_step import step_columns, step_setup, torque_step_row
 from quadrig_mj.plant.rotor import aero_ctrl_value, motor_ctrl_value
 from quadrig_mj.sim import hardware, kernels, mjc
+from quadrig_mj.plant.params import ROTOR_SPEED
 from quadrig_mj.sim.scenario import SEED_EQUATIONS, Scenario
 
 #: Controller kind: :class:`~quadrig_controllers.lqr.LQRController` (LQR, or LQI with
@@ -384,12 +385,14 @@ class DatasEngine:
 def covers(scenarios: Sequence[Scenario], controllers: Sequence[Any],
            observed: bool) -> bool:
     """Whether the compiled loop runs these runs (module doc); ``observed``: some run has
-    observers (they need every sample)."""
+    observers (they need every sample). Rotor-speed rigs only: a voltage rig's runs take
+    the per-sample loop (:mod:`quadrig_mj.sim.loop`), as do encoders counting negative."""
     if observed:
         return False
     for sc, c in zip(scenarios, controllers):
         if (sc.plant_model == SEED_EQUATIONS or sc.hardware.freeze_guard
-                or type(c) not in KINDS):
+                or type(c) not in KINDS or sc.input_kind != ROTOR_SPEED
+                or sc.sensing()[1] is not None):
             return False
     return True
 

@@ -43,7 +43,7 @@ from quadrig_mj.plant.model import Perturbation, Rig, load_rig
 from quadrig_mj.progress import bar as progress_bar, wanted
 from quadrig_mj.sim.loop import Result, run_batch
 from quadrig_mj.sim.metrics import compute
-from quadrig_mj.sim.scenario import Scenario
+from quadrig_mj.sim.scenario import Scenario, operating_input
 from quadrig_mj.sim.scenarios import controllers_model
 from quadrig_mj.studies.jobs import Job, _perturbation_tags
 from quadrig_mj.studies.tables import SweepTable
@@ -71,7 +71,7 @@ def default_factory(name: str, model: LumpedParams, config: Mapping[str, Any]) -
 
 def default_metrics(result: Result, model: LumpedParams) -> dict[str, Any]:
     """Row of :func:`quadrig_mj.sim.metrics.compute` for one run."""
-    return compute(result, model.omega_hover).as_dict()
+    return compute(result, operating_input(model)).as_dict()
 
 
 MetricsFn = Callable[[Result, LumpedParams], Mapping[str, Any]]
@@ -91,7 +91,9 @@ class _WorkerState:
         """The compiled plant of ``sc`` (cached per distinct plant, least recently used out)."""
         key = sc.plant_key
         rig = self.rigs.get(key)
-        if rig is None:
+        if rig is None and sc.rig is not None:
+            rig = sc.build_rig()  # a rig folder's plant (docs/rigs.md)
+        elif rig is None:
             rig = load_rig(sc.model_path, motor_lag=sc.motor_lag, perturbation=sc.perturbation)
             if sc.timestep_s is not None:
                 rig.model.opt.timestep = sc.timestep_s

@@ -18,6 +18,7 @@ import numpy as np
 
 from quadrig_mj.errors import QuadrigError
 from quadrig_mj.plant.model import Perturbation, Rig
+from quadrig_mj.plant.voltage import VOLTAGE
 from quadrig_mj.sim.scenario import Scenario
 
 @dataclass(frozen=True)
@@ -89,6 +90,14 @@ class PlantSpread:
     @classmethod
     def uniform(cls, sigma: float) -> "PlantSpread":
         return cls(*(sigma,) * 6)
+
+    @classmethod
+    def for_scenario(cls, sigma: float, scenario: Scenario) -> "PlantSpread":
+        """:meth:`uniform` on a rotor-speed rig; on a voltage rig (whose plant takes only
+        the factors b and d, on Kf and Kt) ``sigma`` on b and d and none on the rest."""
+        if scenario.input_kind == VOLTAGE:
+            return cls(0.0, 0.0, 0.0, 0.0, sigma, sigma)
+        return cls.uniform(sigma)
 
     def factors(self, rng: np.random.Generator) -> np.ndarray:
         """One draw of the six factors (Ix, Iy, Iz, Jp, b, d)."""

@@ -46,6 +46,7 @@ from quadrig_mj.outputs import AtomicOutput
 from quadrig_mj.resources import CONTROLLERS, resource_path
 from quadrig_mj.sim.loop import simulate
 from quadrig_mj.sim.metrics import SETTLE_TOL_RAD, Metrics, compute
+from quadrig_mj.sim.scenario import operating_input
 from quadrig_mj.sim.scenarios import ScenarioSpec, controllers_model, load_scenario
 from quadrig_mj.sim.verdict import OK
 from quadrig_mj.studies.engine import run_sweep
@@ -213,14 +214,31 @@ class GainSet:
     path: Path | None
     entries: Mapping[str, Mapping[str, Any]] = field(default_factory=dict, repr=False,
                                                       compare=False)
+    #: The rig folder a named set was resolved for (None: the default rig's).
+    rig: str | None = None
 
     @property
     def where(self) -> str:
         """The file as messages name it (a shipped set by its place in the source tree)."""
         if self.path is None:
             return ""
-        return (f"controllers/gains/{self.label}.toml" if self.label in GAIN_SETS
+        return (f"controllers/gains/{self.label}.toml"
+                if self.label in GAIN_SETS and self.path == gain_set_path(self.label)
                 else str(self.path))
+
+    def for_spec(self, spec: ScenarioSpec | None) -> "GainSet":
+        """This set on ``spec``'s rig: gain sets are per rig. The default rig's named sets
+        are ``controllers/gains/NAME.toml``; another rig's are ``gains/NAME.toml`` in its
+        folder (none there: the defaults). A file or ``defaults`` is the same on every rig."""
+        rig = None if spec is None else spec.scenario.rig
+        if self.label not in GAIN_SETS or spec is None or rig == self.rig:
+            return self
+        if rig is None:
+            return gain_set(self.label)
+        path = Path(rig) / "gains" / f"{self.label}.toml"
+        if not path.is_file():
+            return GainSet(self.label, None, rig=rig)
+        return GainSet(self.label, path, read_gains(path), rig=rig)
 
     def key(self, controller: str) -> str | None:
         """The entry ``controller`` runs with: the one under its registered name
@@ -239,6 +257,8 @@ class GainSet:
         (controllers/gains/paper.toml)``, ``defaults: robust (controllers/gains/robust.toml)
         has no entry for NAME``, ``defaults``, ``file (PATH)``; plus ``+ the scenario's
         [controller.config]`` when the scenario file sets some."""
+        if spec is not None and self.for_spec(spec) is not self:
+            return self.for_spec(spec).source(controller, spec)
         if self.path is None:
             text = "defaults"
         elif self.key(controller) is not None:
@@ -253,6 +273,8 @@ class GainSet:
     def metadata(self, controller: str, spec: ScenarioSpec | None = None) -> dict[str, Any]:
         """What runs record about their gains (JSON output, MCAP metadata): ``gains`` (the
         label), ``gains_path`` (the file, or None) and ``gains_used`` (:meth:`source`)."""
+        if spec is not None and self.for_spec(spec) is not self:
+            return self.for_spec(spec).metadata(controller, spec)
         return {"gains": self.label, "gains_path": None if self.path is None else str(self.path),
                 "gains_used": self.source(controller, spec)}
 
@@ -296,7 +318,7 @@ def controller_config(name: str, spec: ScenarioSpec | None = None,
     gain set's entry for it (:func:`gain_set`; none for ``"defaults"`` or when the set has
     no entry), the scenario file's ``[controller.config]`` (if the file names this
     controller), then ``config``. Returns only the overrides of the defaults."""
-    out = gain_set(gains).params(name)
+    out = gain_set(gains).for_spec(spec).params(name)
     if spec is not None and spec.controller == name:
         out.update(spec.controller_config)
     out.update(config or {})
@@ -337,7 +359,7 @@ def evaluate(c: Candidate) -> Metrics:
     """Run one candidate (top-level function, so process pools can pickle it)."""
     ctl = make_controller(c.controller, c.spec, dict(c.params), gains="defaults")
     result = simulate(c.spec.scenario, ctl, keep="metrics")
-    return compute(result, controllers_model(c.spec.scenario).omega_hover)
+    return compute(result, operating_input(controllers_model(c.spec.scenario)))
 
 
 def round_sig(v: float, digits: int) -> float:

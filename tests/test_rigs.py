@@ -1,0 +1,227 @@
+"""Rigs as folders through the one loop (issue 18; docs/rigs.md): the Hover under the
+courseware LQR on ``hover_square``, the seed's rig as a folder, ``--rig`` on run and sweep,
+voltage recordings read back, the rig's encoders, and a toy third rig from a temporary
+folder that touches no package file."""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import quadrig_controllers as qc
+from quadrig_mj import api
+from quadrig_mj.errors import QuadrigError
+from quadrig_mj.plant.params import ROTOR_SPEED
+from quadrig_mj.plant.rigdesc import (INPUT_KINDS, builtin_rigs, default_rig, load_rig_folder,
+                                      read_description)
+from quadrig_mj.plant.voltage import VOLTAGE
+from quadrig_mj.recording.reader import load_recording
+from quadrig_mj.sim.reference import Square
+
+REPO = Path(__file__).resolve().parents[1]
+DEG = math.pi / 180.0
+#: hover_square's amplitudes (yaw, pitch, roll) [rad]: the courseware's 5, 4, 4 deg.
+AMPLITUDE = np.array([5.0, 4.0, 4.0]) * DEG
+
+
+def quadrig(cwd: Path, *args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "quadrig_mj.cli.main", *args], cwd=cwd,
+                          capture_output=True, text=True, timeout=300)
+
+
+@pytest.fixture(scope="module")
+def square() -> api.RunOutput:
+    return api.run("hover_square", "courseware-lqr", rig="hover")
+
+
+# ------------------------------------------------------------------------ the rigs
+
+def test_both_rigs_are_builtin_folders_and_the_seed_is_the_default() -> None:
+    assert {"seed", "hover"} <= set(builtin_rigs()) and default_rig() == "seed"
+    seed = read_description("seed")
+    assert seed.kind == ROTOR_SPEED and seed.mjcf == REPO / "models" / "rig.xml"
+    assert read_description("hover").kind == VOLTAGE
+    assert INPUT_KINDS == (VOLTAGE, ROTOR_SPEED)
+    # the light copies of the kind names (controllers' registry imports no numpy)
+    assert (qc.ROTOR_SPEED_KIND, qc.VOLTAGE_KIND) == (ROTOR_SPEED, VOLTAGE)
+    rig = load_rig_folder("seed")  # the rotor-speed kind is the seed's loader
+    assert rig.input_kind == ROTOR_SPEED and rig.params.b > 0
+
+
+def test_rig_seed_is_the_default_bit_for_bit() -> None:
+    spec = api.load_scenario("nominal", duration_s=0.3)
+    a, b = api.run(spec, "lqr"), api.run(spec, "lqr", rig="seed")
+    assert b.result.scenario == a.result.scenario  # the same plant fields, so the same run
+    assert np.array_equal(a.x, b.x) and np.array_equal(a.omega_cmd, b.omega_cmd)
+
+
+@pytest.mark.parametrize("rig, message", [
+    ("nowhere", "unknown rig 'nowhere'"),
+    ("seed", "scenario hover_square is written for rig hover, not --rig seed"),
+])
+def test_a_bad_rig_is_a_one_line_error_naming_it(tmp_path: Path, rig: str, message: str
+                                                 ) -> None:
+    r = quadrig(tmp_path, "run", "--rig", rig, "--controller", "courseware-lqr",
+                "--scenario", "hover_square", "--no-record")
+    assert r.returncode == 2 and message in r.stderr and len(r.stderr.strip().splitlines()) == 1
+
+
+def test_controllers_refuse_a_rig_of_another_input_kind() -> None:
+    with pytest.raises(QuadrigError, match="controller lqr is written for rotor-speed rigs; "
+                       "this rig's input is voltage"):
+        api.run("hover_square", "lqr")
+    with pytest.raises(QuadrigError, match="courseware-lqr is written for voltage rigs"):
+        api.run(api.load_scenario("nominal", duration_s=0.1), "courseware-lqr")
+    assert "courseware-lqr" not in qc.names() and "courseware-lqr" in qc.all_names()
+    assert qc.names_for(VOLTAGE) == ("courseware-lqr",)
+
+
+def test_a_voltage_rig_refuses_what_it_cannot_model() -> None:
+    spec = api.load_scenario("hover_square")
+    for bad, msg in ((dict(motor_lag=True), "has no motor lag"),
+                     (dict(plant_model="seed-equations"), "has no seed-equations plant")):
+        with pytest.raises(QuadrigError, match=msg):
+            spec.scenario.__class__(**{**spec.scenario.__dict__, **bad})
+
+
+# ------------------------------------------------------------------------ the courseware run
+
+def test_square_reference_levels_and_switches() -> None:
+    s = Square(amplitude_rad=2.0, frequency_hz=0.5, start_s=1.0)
+    v, r = s.values(np.array([0.5, 1.0, 1.5, 1.999, 2.0, 2.5, 3.0]))
+    assert v.tolist() == [0.0, 2.0, 2.0, 2.0, -2.0, -2.0, 2.0] and not r.any()
+
+
+def test_courseware_lqr_tracks_the_square_waves(square: api.RunOutput) -> None:
+    r = square.result
+    assert square.status == "ok", square.message
+    assert r.input_names == ("front", "back", "right", "left") and r.input_unit == "V"
+    e = r.x[:, :3] - r.ref[:, :3]
+    # Not tracking (angles held at 0) would leave RMS = A sqrt(share of the run with a
+    # reference) >= 0.92 A; a tracking loop lags each 2 A switch by about a second (yaw,
+    # its voltage clipped at 0 V) or a third of one (pitch, roll), so RMS < 0.5 A.
+    rms = np.sqrt(np.mean(e ** 2, axis=0))
+    assert (rms < 0.5 * AMPLITUDE).all(), np.degrees(rms)
+    # ... and each level is reached before the axis switches again: within 15 % of A
+    # (measured: yaw 0.002 deg; pitch 0.46 deg at 6.99 s, one second after the yaw switch,
+    # which clips the front and back motors at 0 V and so disturbs pitch; roll 0.003 deg)
+    t = r.t
+    for i, start in enumerate((1.0, 2.0, 3.0)):
+        for k in range(1, 4):
+            j = int(np.searchsorted(t, start + 5.0 * k - 0.01))
+            assert abs(e[j, i]) < 0.15 * AMPLITUDE[i], (i, k, np.degrees(e[j, i]))
+    assert np.abs(e[-1]).max() < 0.01
+    # the commands: inside [0, 24] V, and at rest the 2 V bias on every motor
+    assert r.omega_cmd.min() >= 0.0 and r.omega_cmd.max() <= 24.0
+    assert np.allclose(r.omega_cmd[500], 2.0, atol=1e-12)  # before the first switch
+    assert r.saturated.any()  # the 0 V clip shapes the yaw moves
+
+
+def test_the_reference_is_rate_limited_and_filtered(square: api.RunOutput) -> None:
+    info = square.result.info
+    f = np.stack([info[f"ref_f_{a}"] for a in ("yaw", "pitch", "roll")], axis=1)
+    rate = np.abs(np.diff(f, axis=0)) / 1e-3
+    # 60 deg/s into a second-order filter (damping 0.6): its rate overshoots the limit by
+    # at most exp(-pi zeta / sqrt(1 - zeta^2)) = 9.5 %
+    assert rate.max() <= 60 * DEG * 1.1 and rate.max() > 60 * DEG * 0.95
+    # a 10 deg yaw switch takes at least 10/60 s through the limiter: not yet reached 0.1 s on
+    j = int(round(6.1 / 1e-3))
+    assert abs(f[j, 0] - square.result.ref[j, 0]) > 2 * DEG
+
+
+def test_runtime_gain_is_the_courseware_design() -> None:
+    from quadrig_controllers.courseware_lqr import courseware_lqr
+
+    spec = api.load_scenario("hover_square")
+    c = api.make_controller("courseware-lqr", spec)
+    assert np.array_equal(c.K, courseware_lqr(api.controllers_model(spec.scenario)).K)
+    assert (c.bias, c.lo, c.hi) == (2.0, 0.0, 24.0)  # the Hover's gain set
+    assert math.isclose(c.rate_max, 60 * DEG) and math.isclose(c.wn, 2 * math.pi * 20)
+
+
+def test_cli_run_tracks_and_records_volts(tmp_path: Path) -> None:
+    r = quadrig(tmp_path, "run", "--rig", "hover", "--controller", "courseware-lqr",
+                "--scenario", "hover_square", "--duration", "4", "-o", "h.mcap", "--json")
+    obj = json.loads(r.stdout)
+    assert obj["rig"] == "hover" and obj["input_kind"] == VOLTAGE
+    assert obj["gains_used"].startswith("robust (") and obj["params"]["bias_v"] == 2.0
+    rec = load_recording(tmp_path / "h.mcap")
+    out = api.run(api.load_scenario("hover_square", duration_s=4.0), "courseware-lqr")
+    assert rec.input_kind == VOLTAGE and rec.input_unit == "V"
+    assert rec.input_names == ("front", "back", "right", "left")
+    assert rec.angle_names == ("yaw", "pitch", "roll")
+    assert np.array_equal(rec.u_cmd, out.omega_cmd) and rec.u_cmd.shape == (4000, 4)
+    assert np.array_equal(rec.angles, out.x[:, :3]) and np.array_equal(rec.t, out.t)
+    assert np.array_equal(rec.angles_ref, out.result.ref[:, :3])
+    assert np.array_equal(rec.u, out.omega)
+    kf = api.controllers_model(out.result.scenario).Kf
+    assert np.allclose(rec.thrust_n, kf * rec.u, rtol=1e-15)
+
+
+def test_rig_encoders_quantize_with_the_rigs_counts_and_sign() -> None:
+    import dataclasses
+
+    from quadrig_mj.sim.hardware import HardwareConfig
+    from quadrig_mj.sim.loop import simulate
+
+    spec = api.load_scenario("hover_square", duration_s=2.5)
+    sc = dataclasses.replace(spec.scenario, hardware=HardwareConfig(rig_encoders=True))
+    res = simulate(sc, api.make_controller("courseware-lqr", spec))
+    q = 2 * math.pi / 8192
+    x, xs = res.x[:-1, :3], res.x_sensed[:, :3]
+    # angle = sign * q * floor(sign * angle / q): yaw counts negative (rig.toml), so its
+    # reading rounds up, pitch's and roll's round down
+    assert np.array_equal(xs[:, 0], -q * np.floor(-x[:, 0] / q))
+    assert np.array_equal(xs[:, 1], q * np.floor(x[:, 1] / q))
+    moving = np.abs(x[:, 0]) > 10 * q
+    assert (xs[moving, 0] >= x[moving, 0]).all() and (xs[moving, 0] != x[moving, 0]).any()
+
+
+# ------------------------------------------------------------------------ a toy third rig
+
+def _toy(tmp_path: Path) -> Path:
+    """The Hover's folder copied and changed: longer arms, lighter sections, a new name."""
+    folder = tmp_path / "toy"
+    shutil.copytree(REPO / "models" / "hover", folder)
+    desc = folder / "rig.toml"
+    desc.write_text(desc.read_text().replace('name = "hover"', 'name = "toy"'))
+    xml = folder / "hover.xml"
+    text = xml.read_text()
+    assert text.count("0.19685") >= 4 and text.count('mass="0.7125"') == 4
+    xml.write_text(text.replace("0.19685", "0.25").replace('mass="0.7125"', 'mass="0.5"'))
+    return folder
+
+
+def test_a_toy_rig_from_a_folder_runs_and_sweeps(tmp_path: Path) -> None:
+    before = {p: p.stat().st_mtime_ns for p in (REPO / "models").rglob("*") if p.is_file()}
+    folder = _toy(tmp_path)
+    rig = load_rig_folder(folder)
+    assert rig.params.arm_m == pytest.approx(0.25, rel=1e-12)
+    assert rig.params.moving_mass_kg == pytest.approx(2.0, rel=1e-8)
+    r = quadrig(tmp_path, "run", "--rig", str(folder), "--controller", "courseware-lqr",
+                "--scenario", "nominal", "--duration", "6", "--no-record", "--json")
+    assert r.returncode == 0, r.stderr
+    obj = json.loads(r.stdout)
+    assert obj["rig"] == "toy" and obj["status"] == "ok" and obj["max_final_error_rad"] < 1e-3
+    # the toy's own gain set (copied with the folder) is the one in force
+    assert str(folder / "gains" / "robust.toml") in obj["gains_used"]
+    s = quadrig(tmp_path, "sweep", "--rig", str(folder), "--controllers", "all",
+                "--scenario", "nominal", "--n", "2", "--duration", "3", "--workers", "1",
+                "--out-dir", "sw")
+    assert s.returncode == 0, s.stderr
+    rows = (tmp_path / "sw" / "runs.csv").read_text().splitlines()
+    assert len(rows) == 3 and all("courseware-lqr" in row for row in rows[1:])
+    # the API's sweep: Kf and Kt drawn (b, d), no inertia factors on a voltage rig
+    table = api.sweep("courseware-lqr", n=2, scenario=api.load_scenario("nominal",
+                      duration_s=1.0), rig=folder, workers=1)
+    k = [(row["k_b"], row["k_d"], row["k_Ix"], row["k_Jp"]) for row in table.rows]
+    assert all(kb != 1.0 and kd != 1.0 and ki == 1.0 and kj == 1.0 for kb, kd, ki, kj in k)
+    after = {p: p.stat().st_mtime_ns for p in (REPO / "models").rglob("*") if p.is_file()}
+    assert after == before  # no package file touched
