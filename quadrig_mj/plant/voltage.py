@@ -25,10 +25,14 @@ out: the model is the rig's rigid-body part. With the Hover's stated assumptions
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 
-__all__ = ["VoltageRigParams", "linear_model"]
+__all__ = ["VOLTAGE", "VoltageRigParams", "linear_model"]
+
+#: The input kind of these rigs (:mod:`quadrig_mj.plant.rigdesc`).
+VOLTAGE = "voltage"
 
 
 @dataclass(frozen=True)
@@ -38,6 +42,9 @@ class VoltageRigParams:
     Arrays over the angles are in the rig's state order (:attr:`angles`), arrays over the
     motors in its actuator order (:attr:`actuators`).
     """
+
+    #: What controllers check before building on this model.
+    input_kind: ClassVar[str] = VOLTAGE
 
     name: str
     #: Roles of the three angles in state order, e.g. ``("yaw", "pitch", "roll")``.

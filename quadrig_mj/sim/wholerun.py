@@ -54,6 +54,7 @@ from quadrig_controllers.sliding_mode import SlidingModeController
 from quadrig_controllers.torque_step import step_columns, step_setup, torque_step_row
 from quadrig_mj.plant.rotor import aero_ctrl_value, motor_ctrl_value
 from quadrig_mj.sim import hardware, kernels, mjc
+from quadrig_mj.plant.params import ROTOR_SPEED
 from quadrig_mj.sim.scenario import SEED_EQUATIONS, Scenario
 
 #: Controller kind: :class:`~quadrig_controllers.lqr.LQRController` (LQR, or LQI with
@@ -443,7 +444,8 @@ class DatasEngine:
 def covers(scenarios: Sequence[Scenario], controllers: Sequence[Any],
            observed: bool) -> bool:
     """Whether the compiled loop runs these runs (module doc); ``observed``: some run has
-    observers (they need every sample)."""
+    observers (they need every sample). Rotor-speed rigs only: a voltage rig's runs take
+    the per-sample loop (:mod:`quadrig_mj.sim.loop`), as do encoders counting negative."""
     if observed:
         return False
     return all(covers_scenario(sc) and type(c) in KINDS
@@ -452,8 +454,9 @@ def covers(scenarios: Sequence[Scenario], controllers: Sequence[Any],
 
 def covers_scenario(sc: Scenario) -> bool:
     """Whether the compiled kernels step this scenario's plant, sensors and board (the
-    MuJoCo plant, no freeze guard)."""
-    return sc.plant_model != SEED_EQUATIONS and not sc.hardware.freeze_guard
+    MuJoCo plant of a rotor-speed rig, no freeze guard, no encoders counting negative)."""
+    return (sc.plant_model != SEED_EQUATIONS and not sc.hardware.freeze_guard
+            and sc.input_kind == ROTOR_SPEED and sc.sensing()[1] is None)
 
 
 def end_run(loop: Any, i: int, code: int, n_done: int, n_sat: float,
