@@ -1,7 +1,9 @@
 """quadrig fit: logs, the motor lag in the loader, recovery of known parameters from
 closed-loop logs of perturbed rigs, prediction on a held-out span, the CLI and its files.
 
-The closed-loop logs come from tests/fitlogs.py (test-only; see its docstring).
+The closed-loop logs are quadrig runs of perturbed Hover folders (tests/fitlogs.py). The
+fits on the 12 s encoder log take 10-30 s here (2 shared cores): marked slow; the fast
+tier still fits the clean log and, through the CLI, a held-out span.
 """
 
 from __future__ import annotations
@@ -159,18 +161,21 @@ def test_the_loader_reads_a_filterexact_motor_lag_and_the_fit_filters_as_mujoco(
 
 # ------------------------------------------------------------------------ recovery
 
-def test_the_fit_recovers_a_clean_closed_loop_log_within_its_intervals(clean_log: Log
-                                                                       ) -> None:
+def test_the_fit_recovers_a_clean_closed_loop_log_exactly(clean_log: Log) -> None:
+    """Exact angles: nothing but the method's own error is left -- to 1e-6 relative (the
+    intervals then measure only that error: 1e-10 to 1e-7 relative, not asserted)."""
     keys = ("Kf", "Kt", "lag", "damping", "com")
     res = core.fit("hover", clean_log, keys)
-    ratio = _within(res, TRUTH, keys)
-    assert max(ratio.values()) < 1.0, ratio
-    # and the intervals are tight: the errors are small in absolute terms too
     true = _true_values(TRUTH)
-    kf = next(e for e in res.estimates if e.key == "Kf")
-    assert abs(kf.value - true["Kf"][0]) < 1e-3 * true["Kf"][0]
+    for key in keys:
+        for e, v in zip([e for e in res.estimates if e.key == key], true[key]):
+            assert abs(e.value - v) < 1e-6 * abs(v), (e.label, e.value, v)
+    # one round (start states from the cubic only, not re-estimated): 1e-4 relative
+    one = core.fit("hover", clean_log, ("Kf",), rounds=1)
+    assert abs(one.estimates[0].value - true["Kf"][0]) > 1e-6 * true["Kf"][0]
 
 
+@pytest.mark.slow
 def test_the_fit_recovers_the_parameters_from_encoder_counts_within_its_intervals(
         encoder_log: Log) -> None:
     """95 % intervals: on other seeds and noise levels an estimate falls outside now and
@@ -184,6 +189,7 @@ def test_the_fit_recovers_the_parameters_from_encoder_counts_within_its_interval
         assert abs(e.value - e.nominal) > 2 * e.half_width, e
 
 
+@pytest.mark.slow
 def test_a_fit_on_one_span_predicts_another_better_than_the_unfitted_rig(encoder_log: Log
                                                                          ) -> None:
     fit_span, held_out = encoder_log.window(0.0, 7.0), encoder_log.window(7.0, 12.0)

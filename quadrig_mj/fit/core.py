@@ -24,6 +24,7 @@ units of a reference size each (:attr:`FreeParam.ref`), so the problem is well s
 
 from __future__ import annotations
 
+import copy
 import math
 import os
 from collections.abc import Callable, Sequence
@@ -351,13 +352,54 @@ def make_segments(log: Log, rig: VoltageRig, horizon_s: float, lead_s: float = 0
                     lead=lead)
 
 
-def projection(n: int, T: float) -> np.ndarray:
-    """(n, n - 2) orthonormal basis of what no offset and drift a + b t can explain at the
-    sample times t = T, 2T, ..., nT (the variable projection of the module doc)."""
-    t = T * np.arange(1, n + 1)
-    A = np.stack([np.ones(n), t / t[-1]], axis=1)
-    U, _, _ = np.linalg.svd(A, full_matrices=True)
-    return U[:, 2:]
+def projection_bases(model: mujoco.MjModel, rig: VoltageRig, n: int, k: int
+                     ) -> list["_Complement"]:
+    """For each angle (state order), ``Q`` (applied as ``Q.T @ r``, see
+    :class:`_Complement`): an orthonormal basis of what no change
+    of its initial angle and rate can explain at the samples 1..n of a segment (``k``
+    physics steps each) -- the variable projection of the module doc. The sensitivities
+    are ``model``'s own, linearized at the rig's keyframe (MuJoCo's ``mjd_transitionFD``;
+    joint friction left out, it has no linear part), so a pendulum's stiffness or a
+    damping bends them as it bends the segment."""
+    m = copy.copy(model)
+    m.dof_frictionloss[:] = 0.0
+    d = mujoco.MjData(m)
+    mujoco.mj_resetDataKeyframe(m, d, rig.key)
+    mujoco.mj_forward(m, d)
+    nx = 2 * m.nv + m.na
+    A = np.zeros((nx, nx))
+    mujoco.mjd_transitionFD(m, d, 1e-6, True, A, None, None, None)
+    Ak = np.linalg.matrix_power(A, k)
+    X = np.eye(nx)
+    sens = np.empty((3, n, 2))
+    for j in range(n):
+        X = Ak @ X
+        for a, dof in enumerate(rig.dof):
+            sens[a, j] = X[dof, [dof, m.nv + dof]]
+    return [_Complement(sens[a]) for a in range(3)]
+
+
+class _Complement:
+    """Apply ``Q^T`` for ``Q`` an orthonormal basis of the complement of the columns of ``S``
+    (n, 2), without forming it: the two Householder reflections of ``S``'s QR factorization
+    turn ``S`` into ``[R; 0]``; reflect ``r`` the same way and drop its first two entries."""
+
+    def __init__(self, S: np.ndarray) -> None:
+        h, self.tau = np.linalg.qr(S, mode="raw")  # h: the reflectors, row by row
+        n = S.shape[0]
+        self.v = np.zeros((2, n))
+        for i in range(2):
+            self.v[i, i] = 1.0
+            self.v[i, i + 1:] = h[i, i + 1:]
+
+    @property
+    def T(self) -> "_Complement":  # Q.T @ r reads as in the math
+        return self
+
+    def __matmul__(self, r: np.ndarray) -> np.ndarray:
+        for v, tau in zip(self.v, self.tau):
+            r = r - tau * v * (v @ r)
+        return r[2:]
 
 
 def filter_states(segs: Segments, tau: float) -> np.ndarray:
@@ -542,12 +584,28 @@ def _edit_all(params_phys: dict[str, np.ndarray], rig: VoltageRig
 
 def fit(rig_ref: str | os.PathLike[str], log: Log, keys: Sequence[str] = DEFAULT_PARAMS,
         horizon_s: float = FIT_HORIZON_S, max_iter: int = 50,
-        holdout: dict[str, Log] | None = None) -> FitResult:
+        holdout: dict[str, Log] | None = None, rounds: int = 2,
+        _states: tuple[np.ndarray, np.ndarray] | None = None,
+        _from: dict[str, np.ndarray] | None = None) -> FitResult:
     """Fit the parameters ``keys`` of rig ``rig_ref`` (a voltage rig) to ``log``.
 
     ``holdout``: further logs (by label) on which the prediction error before and after
     is measured as well (:attr:`FitResult.predictions`; ``"fit span"`` is always there).
+    ``rounds``: after a round, each segment's start state is re-estimated with the rig of
+    that round (:func:`refine_states` over the whole segment) and the next round fits
+    from those: the projection then has only a small initial-state error to remove.
     """
+    if rounds > 1:
+        first = fit(rig_ref, log, keys, horizon_s, max_iter, None, rounds - 1, _states)
+        s0 = make_segments(log, first.nominal_rig, horizon_s)
+        if _states is not None:
+            s0 = replace(s0, q0=_states[0], v0=_states[1])
+        s1 = refine_states(first.rig, s0, first.rig.params.motor_lag_s, s0.n)
+        values: dict[str, list[float]] = {}
+        for e in first.estimates:
+            values.setdefault(e.key, []).append(e.value)
+        return fit(rig_ref, log, keys, horizon_s, max_iter, holdout, 1, (s1.q0, s1.v0),
+                   {k: np.array(v) for k, v in values.items()})
     sysid = require_sysid()
     desc = read_description(rig_ref)
     if desc.kind != "voltage":
@@ -559,9 +617,15 @@ def fit(rig_ref: str | os.PathLike[str], log: Log, keys: Sequence[str] = DEFAULT
     keys = tuple(keys)
     free = [CATALOGUE[k] for k in keys]
     segs = make_segments(log, rig0, horizon_s)
+    if _states is not None:
+        segs = replace(segs, q0=_states[0], v0=_states[1])
 
     # Starting values and the sysid parameters (in units of ref).
     start = {p.key: (p.start(rig0) if p.start else p.nominal(rig0)) for p in free}
+    if _from is not None:  # a later round: from the earlier round's values, kept in bounds
+        for p in free:
+            lo, hi = p.bounds(rig0)
+            start[p.key] = np.clip(_from[p.key], lo, hi)
     pdict = sysid.ParameterDict()
     for p in free:
         ref = p.ref(rig0)
@@ -579,7 +643,6 @@ def fit(rig_ref: str | os.PathLike[str], log: Log, keys: Sequence[str] = DEFAULT
     def tau_of(par: Any) -> float:
         return float(par["lag"].value[0] * 0.01) if "lag" in keys else lag_fixed
 
-    spec_state = mujoco.mjtState.mjSTATE_FULLPHYSICS
     names = {"angles": (sysid.SignalType.CustomObs, np.arange(3))}
     t_sim = segs.log.t[segs.start][:, None] + segs.dt * np.arange(segs.n * segs.k + 1)[None]
     initial = [_full_state(model0, rig0, segs.q0[s], segs.v0[s],
@@ -590,8 +653,8 @@ def fit(rig_ref: str | os.PathLike[str], log: Log, keys: Sequence[str] = DEFAULT
         [sysid.TimeSeries(t_sim[s], segs.ctrl[s]) for s in range(len(segs))],
         [sysid.TimeSeries(segs.times[s], segs.measured[s], names) for s in range(len(segs))],
         allow_missing_sensors=True)
-    Q = projection(segs.n, segs.k * segs.dt)
     cols = rig0.qpos
+    bases: dict[int, Any] = {}  # per candidate model (cleared for each evaluation)
 
     def custom_rollout(*, models: Sequence[mujoco.MjModel], datas: Any, control_signal: Any,
                        initial_states: Sequence[np.ndarray], param_dicts: Sequence[Any],
@@ -610,24 +673,29 @@ def fit(rig_ref: str | os.PathLike[str], log: Log, keys: Sequence[str] = DEFAULT
 
     def modify_residual(params: Any, pred: Any, measured: Any, model: Any,
                         return_pred_all: bool, state: np.ndarray, **_: Any) -> Any:
+        if id(model) not in bases:
+            bases[id(model)] = projection_bases(model, rig0, segs.n, segs.k)
+        Q = bases[id(model)]
         sim = state[np.arange(1, segs.n + 1) * segs.k - 1][:, 1 + cols]
         r = measured.data - sim
-        return (Q.T @ r).ravel(), sysid.TimeSeries(measured.times, sim,
-                                                   measured.signal_mapping), measured
+        res = np.concatenate([Q[a].T @ r[:, a] for a in range(3)])
+        return res, sysid.TimeSeries(measured.times, sim, measured.signal_mapping), measured
 
     # Priors (the inertias): a parameter with a prior is fitted in units of its prior
-    # width (ref), so its prior row is (x - x_start) times the measurement noise -- taken
+    # width (ref), so its prior row is (x - x_nominal) times the measurement noise -- taken
     # as the encoders' quantization noise, step / sqrt(12) -- a MAP estimate.
     noise = min(2 * math.pi / c for c in rig0.params.counts_per_rev) / math.sqrt(12)
     prior_rows = [i for i, p in enumerate(free) if p.prior is not None]
     offsets = np.cumsum([0] + [p.size for p in free])
-    x_start = pdict.as_vector()
+    # a prior is about the unfitted rig's value, whatever a round starts from
+    x_prior = np.concatenate([p.nominal(rig0) / p.ref(rig0) for p in free])
     datas = [mujoco.MjData(model0) for _ in range(_threads())]
     evaluations = [0]
 
     def residual_vec(x: np.ndarray) -> np.ndarray:
         x2 = x.reshape(len(x), -1)
         evaluations[0] += x2.shape[1]
+        bases.clear()
         res, _, _ = sysid.model_residual(
             x2, pdict, lambda par: sysid.apply_param_modifiers(par, base),
             ms.measured_rollout, modify_residual=modify_residual,
@@ -638,7 +706,7 @@ def fit(rig_ref: str | os.PathLike[str], log: Log, keys: Sequence[str] = DEFAULT
         extra = []
         for i in prior_rows:
             sl = slice(offsets[i], offsets[i + 1])
-            extra.append((x2[sl] - x_start[sl, None]) * noise)
+            extra.append((x2[sl] - x_prior[sl, None]) * noise)
         r = np.concatenate([r] + extra, axis=0) if extra else r
         return r if x.ndim > 1 else r[:, 0]
 

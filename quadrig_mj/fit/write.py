@@ -13,14 +13,15 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+import mujoco
 import numpy as np
 
 from quadrig_mj.errors import QuadrigError
 from quadrig_mj.fit.core import CATALOGUE, FitResult
 from quadrig_mj.outputs import check_output, open_regular, write_output
-from quadrig_mj.plant.rigdesc import RIG_FILE
+from quadrig_mj.plant.rigdesc import RIG_FILE, RigDescription
 
-__all__ = ["REPORT_FILES", "toml_text", "write_fit"]
+__all__ = ["REPORT_FILES", "rig_folder_files", "toml_text", "write_files", "write_fit"]
 
 #: The report's files in the fitted folder (besides rig.toml and the MJCF).
 REPORT_FILES = ("fit.md", "fit.json", "fit_angles.png", "fit_residuals.png")
@@ -172,32 +173,60 @@ def _tuple(v: Sequence[float]) -> str:
     return ", ".join(f"{x:.5g}" for x in v)
 
 
-def write_fit(res: FitResult, out_dir: str | os.PathLike[str], force: bool, *,
-              rig_text: str, log_text: str, command: str) -> list[Path]:
-    """Write the fitted rig folder ``out_dir`` (module doc); returns the files written."""
-    spec = res.spec
+def rig_folder_files(desc: RigDescription, spec: mujoco.MjSpec, title: str, header: str
+                     ) -> dict[str, str | bytes]:
+    """The files of a rig folder that is ``desc``'s rig with the MJCF of ``spec``: its
+    ``rig.toml`` (``title`` changed, the name kept so per-rig settings apply), the MJCF
+    (``MjSpec.to_xml``) and the source folder's gain sets (``gains/*.toml``, as they are)."""
     if any(len(getattr(spec, kind)) for kind in ("meshes", "textures", "hfields", "skins")):
-        raise QuadrigError(f"rig {res.rig.description.name}: its MJCF uses asset files "
-                           "(meshes, textures, height fields or skins), which a fitted rig "
-                           "folder does not copy yet")
-    desc = res.rig.description
+        raise QuadrigError(f"rig {desc.name}: its MJCF uses asset files (meshes, textures, "
+                           "height fields or skins), which a written rig folder does not "
+                           "copy yet")
+    with open_regular(desc.source, "a rig description") as f:
+        data = tomllib.loads(f.read().decode())
+    data["title"] = title
+    data["mjcf"] = desc.mjcf.name
+    files: dict[str, str | bytes] = {RIG_FILE: toml_text(data, header),
+                                     desc.mjcf.name: spec.to_xml()}
+    gains = desc.folder / "gains"
+    if gains.is_dir():
+        for g in sorted(gains.glob("*.toml")):
+            with open_regular(g, "a gain set") as f:
+                files[f"gains/{g.name}"] = f.read()
+    return files
+
+
+def write_files(out_dir: str | os.PathLike[str], files: dict[str, str | bytes], force: bool
+                ) -> list[Path]:
+    """Write ``files`` (relative name -> content) into ``out_dir``: every one checked
+    first (none overwritten without ``force``), then each atomically."""
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
         raise QuadrigError(f"-o {out} is not a directory")
-    names = [RIG_FILE, desc.mjcf.name, *REPORT_FILES]
     if out.is_dir():
-        for n in names:
-            check_output(out / n, force)
-    with open_regular(desc.source, "a rig description") as f:
-        data = tomllib.loads(f.read().decode())
-    data["title"] = f"{desc.title} (fitted to {Path(log_text).name})"
-    data["mjcf"] = desc.mjcf.name
+        for n in files:
+            if (out / n).parent.is_dir():
+                check_output(out / n, force)
+    try:
+        for n in files:
+            (out / n).parent.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise QuadrigError(f"cannot create directory {out}: {e.strerror or e}") from None
+    for n in files:
+        check_output(out / n, force)
+    return [write_output(out / n, data, force) for n, data in files.items()]
+
+
+def write_fit(res: FitResult, out_dir: str | os.PathLike[str], force: bool, *,
+              rig_text: str, log_text: str, command: str) -> list[Path]:
+    """Write the fitted rig folder ``out_dir`` (module doc); returns the files written."""
+    desc = res.rig.description
     header = (f"{desc.title}, fitted by quadrig fit to {log_text}: see fit.md.\n"
               "This file only names things; the fitted numbers are in the MJCF.")
+    files = rig_folder_files(desc, res.spec, f"{desc.title} (fitted to {Path(log_text).name})",
+                             header)
     fig_angles, fig_res = _figures(res)
-    payload = {
-        RIG_FILE: toml_text(data, header),
-        desc.mjcf.name: spec.to_xml(),
+    files.update({
         "fit.md": report_markdown(res, rig_text, log_text, command),
         "fit.json": json.dumps({
             "rig": rig_text, "log": log_text, "params": list(res.keys),
@@ -209,14 +238,5 @@ def write_fit(res: FitResult, out_dir: str | os.PathLike[str], force: bool, *,
                                        "horizon_s": a.horizon_s, "t0": a.t0, "t1": a.t1}
                                    for k, (a, b) in res.predictions.items()},
         }, indent=1, allow_nan=True) + "\n",
-        "fit_angles.png": fig_angles, "fit_residuals.png": fig_res}
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise QuadrigError(f"cannot create directory {out}: {e.strerror or e}") from None
-    for n in names:
-        check_output(out / n, force)
-    written = []
-    for n in names:
-        written.append(write_output(out / n, payload[n], force))
-    return written
+        "fit_angles.png": fig_angles, "fit_residuals.png": fig_res})
+    return write_files(out_dir, files, force)
