@@ -1,6 +1,7 @@
-"""TEST-ONLY, TEMPORARY: writes docs/fit/hover_synthetic.csv, the worked example of
-docs/fit.md, with tests/fitlogs.py's closed-loop generator (until quadrig's own loop runs
-the Hover; see fitlogs.py). Run from the repository root:
+"""Writes docs/fit/hover_synthetic.csv, the worked example of docs/fit.md: a quadrig run
+of a perturbed Hover (tests/fitlogs.py: quadrig's loop, courseware-lqr, hover_square at
+500 Hz, the rig's encoders, angle noise), as the board would log it. Run from the
+repository root:
 
     .venv/bin/python tests/make_fit_example.py
 """

@@ -22,10 +22,11 @@ from quadrig_mj.cli.main import main
 from quadrig_mj.errors import QuadrigError
 from quadrig_mj.fit import PARAM_KEYS, core
 from quadrig_mj.fit.logs import Log, parse_window, read_log, write_csv
-from quadrig_mj.plant.rigdesc import load_rig_folder
+from quadrig_mj.plant.rigdesc import load_rig_folder, read_description
 
 REPO = Path(__file__).resolve().parents[1]
-HOVER_ACTS = ("front", "back", "right", "left")
+HOVER = read_description("hover")
+SEED = read_description("seed")
 
 #: The perturbed Hover the logs come from (the unfitted rig has Kf 0.1188, Kt 0.0036, no
 #: lag, no damping, the centre of mass at the pivot).
@@ -69,7 +70,7 @@ def test_a_log_round_trips_through_csv_and_is_clipped_at_zero_volts(tmp_path: Pa
                                                                     clean_log: Log) -> None:
     p = tmp_path / "log.csv"
     p.write_text(write_csv(clean_log))
-    back = read_log(p, "voltage", HOVER_ACTS)
+    back = read_log(p, HOVER)
     assert back.input_names == ("v_front", "v_back", "v_right", "v_left")
     np.testing.assert_array_equal(back.angles, clean_log.angles)
     np.testing.assert_array_equal(back.inputs, clean_log.inputs)
@@ -82,7 +83,7 @@ def test_rotor_speed_logs_read_omega_columns(tmp_path: Path) -> None:
     p = tmp_path / "seed.csv"
     p.write_text("t_s,yaw_rad,pitch_rad,roll_rad,omega1,omega2,omega3,omega4\n"
                  "0,0,0,0,225,225,225,225\n0.002,0,0.001,0,226,225,224,225\n")
-    log = read_log(p, "rotor-speed", ("motor1", "motor2", "motor3", "motor4"))
+    log = read_log(p, SEED)
     assert log.input_names == ("omega1", "omega2", "omega3", "omega4")
     assert log.inputs[1, 0] == 226 and log.reference is None
 
@@ -109,7 +110,7 @@ def test_a_bad_csv_log_is_a_one_line_error_naming_the_value(tmp_path: Path, text
     p = tmp_path / "bad.csv"
     p.write_text(text)
     with pytest.raises(QuadrigError, match=message.replace("(", r"\(")) as e:
-        read_log(p, "voltage", HOVER_ACTS)
+        read_log(p, HOVER)
     assert "\n" not in str(e.value)
 
 
@@ -204,20 +205,21 @@ def test_a_fit_on_one_span_predicts_another_better_than_the_unfitted_rig(encoder
 # ------------------------------------------------------------------------ the command
 
 def test_quadrig_fit_writes_a_rig_folder_that_loads_and_refuses_to_overwrite(
-        tmp_path: Path, clean_log: Log, capsys: pytest.CaptureFixture[str]) -> None:
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    truth = Truth(kf_factor=1.1, lag_s=0.02)
     csv = tmp_path / "log.csv"
-    csv.write_text(write_csv(clean_log))
+    csv.write_text(write_csv(closed_loop_log(truth, duration_s=5.0, quantize=False)))
     out = tmp_path / "fitted"
-    argv = ["fit", str(csv), "--rig", "hover", "-o", str(out), "--params", "Kf,Kt,lag,damping,com",
-            "--window", "0:4"]
+    argv = ["fit", str(csv), "--rig", "hover", "-o", str(out), "--params", "Kf,lag",
+            "--window", "0:3.5"]
     assert main(argv) == 0
     text = capsys.readouterr().out
     assert "prediction error, held out" in text
-    for name in ("rig.toml", "hover.xml", "fit.md", "fit.json", "fit_angles.png",
-                 "fit_residuals.png"):
+    for name in ("rig.toml", "hover.xml", "gains/robust.toml", "fit.md", "fit.json",
+                 "fit_angles.png", "fit_residuals.png"):
         assert (out / name).is_file(), name
     fitted = load_rig_folder(out)
-    true = _true_values(TRUTH)
+    true = _true_values(truth)
     assert fitted.params.Kf == pytest.approx(true["Kf"][0], rel=0.01)
     assert fitted.params.motor_lag_s == pytest.approx(0.02, rel=0.05)
     md = (out / "fit.md").read_text()
@@ -227,9 +229,9 @@ def test_quadrig_fit_writes_a_rig_folder_that_loads_and_refuses_to_overwrite(
     assert "exists (use --force" in capsys.readouterr().err
     assert (out / "hover.xml").read_bytes() == before
     # --check on the fitted folder and on the unfitted rig
-    assert main(["fit", "--check", str(csv), "--rig", str(out), "--window", "4:"]) == 0
+    assert main(["fit", "--check", str(csv), "--rig", str(out), "--window", "3.5:"]) == 0
     fitted_line = capsys.readouterr().out
-    assert main(["fit", "--check", str(csv), "--rig", "hover", "--window", "4:"]) == 0
+    assert main(["fit", "--check", str(csv), "--rig", "hover", "--window", "3.5:"]) == 0
     unfitted_line = capsys.readouterr().out
 
     def rms(line: str) -> float:
@@ -275,22 +277,45 @@ def test_a_fitted_folder_is_refit_from_its_own_values(tmp_path: Path, clean_log:
     assert kf1.value == pytest.approx(kf0.value, abs=0.01 * kf0.half_width)
 
 
-def test_a_quadrig_recording_is_read_as_a_log(tmp_path: Path) -> None:
-    """MCAP: the recorded angles by role and the commands, at the control steps."""
+def test_a_seed_recording_is_read_as_a_log_by_role(tmp_path: Path) -> None:
+    """MCAP of the seed's rig: its state order is (phi, theta, psi) = (pitch, roll, yaw)
+    (models/rig.toml); the log's is (yaw, pitch, roll); the inputs are the commands."""
     from quadrig_mj.recording.reader import load_recording
 
     out = tmp_path / "run.mcap"
     assert main(["run", "--controller", "lqr", "--duration", "0.2", "-o", str(out)]) in (0, 1)
     rec = load_recording(out)
-    log = read_log(out, "rotor-speed", ("motor1", "motor2", "motor3", "motor4"))
+    log = read_log(out, SEED)
     n = len(rec.t_cmd)
     assert len(log) == n and log.input_names == ("omega1", "omega2", "omega3", "omega4")
-    np.testing.assert_array_equal(log.inputs, rec.omega_cmd)
-    # recorded (phi, theta, psi) = (roll, pitch, yaw); the log is (yaw, pitch, roll)
-    np.testing.assert_array_equal(log.angles, rec.x[:n, [2, 1, 0]])
+    np.testing.assert_array_equal(log.inputs, rec.u_cmd)
+    np.testing.assert_array_equal(log.angles, rec.angles[:n][:, [2, 0, 1]])
     np.testing.assert_array_equal(log.t, rec.t_cmd)
-    with pytest.raises(QuadrigError, match="4 commands per step; the rig has 3"):
-        read_log(out, "voltage", ("a", "b", "c"))
+    with pytest.raises(QuadrigError, match="rig hover is a voltage rig"):
+        read_log(out, HOVER)
+    with pytest.raises(QuadrigError, match="input kind 'rotor-speed'"):
+        core.fit("seed", log, ("Kf",))
+
+
+def test_a_hover_recording_is_fitted(tmp_path: Path) -> None:
+    """MCAP of a Hover run (`quadrig run --rig FOLDER ... -o RUN.mcap`): the recorded
+    angles are the plant's (exact), the inputs what the motors got; the fit finds Kf."""
+    from fitlogs import truth_folder
+    from quadrig_mj.sim.scenarios import builtin_path
+
+    truth = Truth(kf_factor=1.1)
+    folder = truth_folder(truth, tmp_path / "truth")
+    sc = tmp_path / "sq.toml"
+    sc.write_text(f'extends = "{builtin_path("hover_square")}"\nrig = "{folder}"\n'
+                  "duration_s = 4.0\ncontrol_period_s = 0.002\n")
+    out = tmp_path / "run.mcap"
+    assert main(["run", "--controller", "courseware-lqr", "--scenario", str(sc), "-o",
+                 str(out)]) in (0, 1)
+    log = read_log(out, HOVER)
+    assert log.input_names == ("v_front", "v_back", "v_right", "v_left")
+    res = core.fit("hover", log, ("Kf",), rounds=1)
+    kf = res.estimates[0]
+    assert abs(kf.value - 1.1 * 0.1188) < max(kf.half_width, 1e-6 * kf.value), kf
 
 
 @pytest.mark.slow

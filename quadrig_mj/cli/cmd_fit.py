@@ -69,7 +69,7 @@ def run(args: argparse.Namespace) -> int:
     from quadrig_mj.plant.rigdesc import load_rig_folder, read_description
 
     desc = read_description(args.rig)
-    log = read_log(args.log, desc.kind, desc.actuators)
+    log = read_log(args.log, desc)
     if args.check:
         if args.output is not None or args.params is not None or args.holdout is not None:
             raise QuadrigError("fit --check measures a rig; it takes no -o, --params or "

@@ -645,9 +645,9 @@ def fit(rig_ref: str | os.PathLike[str], log: Log, keys: Sequence[str] = DEFAULT
 
     names = {"angles": (sysid.SignalType.CustomObs, np.arange(3))}
     t_sim = segs.log.t[segs.start][:, None] + segs.dt * np.arange(segs.n * segs.k + 1)[None]
+    acts0 = filter_states(segs, tau_of(pdict)) if model0.na else None
     initial = [_full_state(model0, rig0, segs.q0[s], segs.v0[s],
-                           filter_states(segs, tau_of(pdict))[s] if model0.na else None)
-               for s in range(len(segs))]
+                           None if acts0 is None else acts0[s]) for s in range(len(segs))]
     ms = sysid.ModelSequences(
         desc.name, base, [f"segment {s}" for s in range(len(segs))], initial,
         [sysid.TimeSeries(t_sim[s], segs.ctrl[s]) for s in range(len(segs))],

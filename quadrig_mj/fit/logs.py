@@ -25,7 +25,7 @@ import numpy as np
 from quadrig_mj.errors import QuadrigError
 from quadrig_mj.limits import MAX_LOG_CSV_BYTES
 from quadrig_mj.outputs import open_regular
-from quadrig_mj.plant.rigdesc import ANGLE_ROLES
+from quadrig_mj.plant.rigdesc import ANGLE_ROLES, RigDescription
 
 __all__ = ["Log", "csv_columns", "input_columns", "parse_window", "read_log", "write_csv"]
 
@@ -100,17 +100,16 @@ def parse_window(text: str | None, what: str = "--window") -> tuple[float, float
     return t0, t1
 
 
-def read_log(path: str | os.PathLike[str], kind: str, actuators: tuple[str, ...]) -> Log:
-    """Read a CSV or MCAP log (by content: MCAP's magic bytes, else CSV) for a rig of
-    input ``kind`` with ``actuators``."""
+def read_log(path: str | os.PathLike[str], rig: RigDescription) -> Log:
+    """Read a CSV or MCAP log (by content: MCAP's magic bytes, else CSV) for ``rig``."""
     p = Path(path)
     with open_regular(p, "a log (CSV or MCAP)") as f:
         head = f.read(8)
     from quadrig_mj.recording.mcapio import MAGIC
 
     if head.startswith(MAGIC[:len(head)]) and len(head) >= len(MAGIC):
-        return _read_mcap(p, kind, actuators)
-    return _read_csv(p, kind, actuators)
+        return _read_mcap(p, rig)
+    return _read_csv(p, rig.kind, rig.actuators)
 
 
 def _read_csv(p: Path, kind: str, actuators: tuple[str, ...]) -> Log:
@@ -182,26 +181,28 @@ def _read_csv(p: Path, kind: str, actuators: tuple[str, ...]) -> Log:
                reference=ref)
 
 
-def _read_mcap(p: Path, kind: str, actuators: tuple[str, ...]) -> Log:
-    """A quadrig recording: its recorded angles at the control steps and the commands."""
+def _read_mcap(p: Path, rig: RigDescription) -> Log:
+    """A quadrig recording of a run on ``rig``'s kind of rig: its recorded angles (the
+    plant's, not quantized) and references at the control steps, in the rig's state
+    order, and the inputs: on a voltage rig the voltages the motors got during each
+    sample (after the board's delay, if any), on a rotor-speed rig the commands."""
     from quadrig_mj.recording.reader import load_recording
 
     rec = load_recording(p)
     n = len(rec.t_cmd)
     if n < 2:
         raise QuadrigError(f"{p}: the recording has {n} control steps; a log needs two")
-    # The recording's state order is (phi, theta, psi) = (roll, pitch, yaw).
-    by_role = {"roll": 0, "pitch": 1, "yaw": 2}
-    idx = np.searchsorted(rec.t, rec.t_cmd - 1e-12)
-    angles = np.stack([rec.x[idx, by_role[r]] for r in ANGLE_ROLES], axis=1)
-    ref = np.stack([rec.reference[idx, by_role[r]] for r in ANGLE_ROLES], axis=1)
-    inputs = rec.omega_cmd
-    names = input_columns(kind, actuators)
-    if inputs.shape[1] != len(names):
-        raise QuadrigError(f"{p}: the recording has {inputs.shape[1]} commands per step; "
-                           f"the rig has {len(names)} inputs")
-    return Log(source=str(p), t=rec.t_cmd.copy(), angles=angles, inputs=inputs.copy(),
-               input_names=names, reference=ref)
+    if rec.input_kind != rig.kind or tuple(rec.input_names) != tuple(rig.actuators):
+        raise QuadrigError(f"{p}: a recording of a {rec.input_kind} rig with inputs "
+                           f"{', '.join(rec.input_names)}; rig {rig.name} is a {rig.kind} "
+                           f"rig with inputs {', '.join(rig.actuators)}")
+    order = [rig.state.index(r) for r in ANGLE_ROLES]  # the recording's state order -> roles
+    angles = rec.angles[:n][:, order]
+    ref = rec.angles_ref[:n][:, order]
+    inputs = rec.u[1:n + 1] if rig.kind == "voltage" else rec.u_cmd
+    return Log(source=str(p), t=rec.t_cmd.copy(), angles=angles.copy(),
+               inputs=np.array(inputs, dtype=float), input_names=input_columns(
+                   rig.kind, tuple(rig.actuators)), reference=ref.copy())
 
 
 def write_csv(log: Log, digits: int | None = None) -> str:

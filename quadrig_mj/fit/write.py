@@ -69,34 +69,38 @@ def _figures(res: FitResult) -> tuple[bytes, bytes]:
     before, after = res.sim_before[:, lead:], res.sim_after[:, lead:]
     measured = segs.measured[:, lead:]
     out = []
+
+    def joined(t: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Segments (S, n) as one line broken by NaN between segments (one artist)."""
+        gap = np.full((len(t), 1), np.nan)
+        return (np.concatenate([t, gap], axis=1).ravel(),
+                np.concatenate([y, gap], axis=1).ravel())
+
     for kind in ("angles", "residuals"):
         fig, axes = plt.subplots(3, 1, figsize=(10, 7.5), sharex=True)
         for j, (ax, role) in enumerate(zip(axes, res.rig.description.state)):
             if kind == "angles":
                 ax.plot(log.t, np.degrees(log.angles[:, order[j]]), color="0.3", lw=0.8,
                         label="measured")
-                for s in range(len(segs)):
-                    ax.plot(t_seg[s], np.degrees(before[s, :, j]), color="tab:red",
-                            lw=0.8, ls="--", label="unfitted rig" if s == 0 else None)
-                    ax.plot(t_seg[s], np.degrees(after[s, :, j]), color="tab:blue",
-                            lw=1.0, label="fitted rig" if s == 0 else None)
+                ax.plot(*joined(t_seg, np.degrees(before[:, :, j])), color="tab:red", lw=0.8,
+                        ls="--", label="unfitted rig")
+                ax.plot(*joined(t_seg, np.degrees(after[:, :, j])), color="tab:blue", lw=1.0,
+                        label="fitted rig")
                 ax.set_ylabel(f"{role} [deg]")
             else:
-                for s in range(len(segs)):
-                    ax.plot(t_seg[s], np.degrees(measured[s, :, j] - before[s, :, j]),
-                            color="tab:red", lw=0.6, alpha=0.6,
-                            label="unfitted rig" if s == 0 else None)
-                    ax.plot(t_seg[s], np.degrees(measured[s, :, j] - after[s, :, j]),
-                            color="tab:blue", lw=0.8, label="fitted rig" if s == 0 else None)
+                ax.plot(*joined(t_seg, np.degrees(measured[:, :, j] - before[:, :, j])),
+                        color="tab:red", lw=0.6, alpha=0.6, label="unfitted rig")
+                ax.plot(*joined(t_seg, np.degrees(measured[:, :, j] - after[:, :, j])),
+                        color="tab:blue", lw=0.8, label="fitted rig")
                 ax.axhline(0.0, color="0.5", lw=0.5)
                 ax.set_ylabel(f"{role} residual [deg]")
             ax.grid(True, lw=0.3)
         axes[0].legend(loc="upper right", fontsize=8)
         axes[-1].set_xlabel("t [s]")
-        title = ("measured angles, and each segment predicted from its start state"
-                 if kind == "angles" else "residual: measured - predicted, per segment")
-        axes[0].set_title(f"{title} ({segs.horizon_s:g} s segments, each start state "
-                          f"estimated from the {lead * segs.k * segs.dt:g} s before it)",
+        what = "measured angles and predictions" if kind == "angles" else \
+            "residual: measured - predicted"
+        axes[0].set_title(f"{what}: {segs.horizon_s:g} s segments, each from its state "
+                          f"estimated over the {lead * segs.k * segs.dt:g} s before",
                           fontsize=10)
         fig.tight_layout()
         buf = io.BytesIO()
