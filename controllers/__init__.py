@@ -227,11 +227,19 @@ def describe(name: str) -> str:
 def make(name: str, model: "LumpedParams", config: Mapping[str, Any] | None = None) -> Any:
     """The controller called ``name`` for the plant model ``model`` with ``config`` gains.
 
+    A rotor-speed controller on a voltage rig's model runs through
+    :class:`~quadrig_controllers.on_voltage.OnVoltageRig`; a voltage controller on a
+    rotor-speed model is refused.
+
     Raises :class:`QuadrigError` for an unknown name or a bad configuration.
     """
     cls = resolve(name)
     want = getattr(cls, "input_kind", ROTOR_SPEED_KIND)
     have = getattr(model, "input_kind", ROTOR_SPEED_KIND)
+    if (want, have) == (ROTOR_SPEED_KIND, VOLTAGE_KIND):
+        # the seed's controllers on a voltage rig, built from its equivalent model
+        from .on_voltage import OnVoltageRig
+        return OnVoltageRig(cls, model, config)  # type: ignore[arg-type]
     if want != have:
         raise QuadrigError(f"controller {name} is written for {want} rigs; this rig's input is "
                            f"{have} (docs/rigs.md)")

@@ -21,8 +21,9 @@ rate-limited (``rate_limit_deg_s``) and passed through a second-order low-pass f
 
 with ``r_f`` the filtered reference and ``r_f_dot`` its rate. The law is one compiled row
 kernel (:func:`courseware_row`). Its defaults are neutral (the courseware's weights, no
-bias, no rate limit, no filter, the rig's own ``ctrlrange``); the Quanser settings (2 V
-bias, 60 deg/s, 20 Hz with damping 0.6, [0, 24] V) are the Hover's gain set
+bias beyond the rig's operating voltage (``rig.toml`` ``model.collective_v``, 2 V on the
+Hover), no rate limit, no filter, the rig's own ``ctrlrange``); the Quanser settings
+(60 deg/s, 20 Hz with damping 0.6, [0, 24] V) are the Hover's gain set
 (``models/hover/gains/robust.toml``). It imports no MuJoCo: it sees the rig only through
 :class:`~quadrig_mj.plant.voltage.VoltageRigParams`.
 """
@@ -151,7 +152,8 @@ class CoursewareLQRController(Controller):
 
     Input: the rig's state (yaw, pitch, roll, rates) [rad, rad/s] and reference; output
     (``BatchCommand.omega``) the motor voltages (N, 4) [V] in the rig's actuator order.
-    Config: ``q`` (6 weights), ``r``, ``bias_v`` [V], ``rate_limit_deg_s`` (0: none),
+    Config: ``q`` (6 weights), ``r``, ``bias_v`` [V] (``"rig"``: ``rig.toml``
+    ``model.collective_v``), ``rate_limit_deg_s`` (0: none),
     ``filter_hz`` (0: none), ``filter_damping``, ``clip_lo_v``/``clip_hi_v`` [V] (``"rig"``:
     the actuators' ctrlrange). ``info``: ``ref_f_yaw, ref_f_pitch, ref_f_roll`` [rad], the
     shaped reference the law tracks.
@@ -160,7 +162,7 @@ class CoursewareLQRController(Controller):
     name = "courseware-lqr"
     input_kind: ClassVar[str] = VOLTAGE
     defaults: ClassVar[Mapping[str, Any]] = {
-        "q": list(COURSEWARE_Q), "r": COURSEWARE_R, "bias_v": 0.0, "rate_limit_deg_s": 0.0,
+        "q": list(COURSEWARE_Q), "r": COURSEWARE_R, "bias_v": "rig", "rate_limit_deg_s": 0.0,
         "filter_hz": 0.0, "filter_damping": 1.0, "clip_lo_v": "rig", "clip_hi_v": "rig",
     }
 
@@ -171,8 +173,15 @@ class CoursewareLQRController(Controller):
         super().__init__(model, config)
         c = dict(self.config)
         q, lo, hi = c.pop("q"), c.pop("clip_lo_v"), c.pop("clip_hi_v")
+        bias = c.pop("bias_v")
         plain = {k: v for k, v in self.defaults.items() if k in c}
-        c = checked(self.name, plain, c, zero_ok=("bias_v", "rate_limit_deg_s", "filter_hz"))
+        c = checked(self.name, plain, c, zero_ok=("rate_limit_deg_s", "filter_hz"))
+        if bias == "rig":
+            bias = model.collective_v
+        if isinstance(bias, bool) or not isinstance(bias, (int, float)) \
+                or not math.isfinite(bias):
+            raise QuadrigError(f"controller {self.name}: bias_v = {bias!r} must be a finite "
+                               "number or 'rig'")
         if not (isinstance(q, (list, tuple)) and len(q) == 6):
             raise QuadrigError(f"controller {self.name}: q = {q!r} must be 6 weights")
         lim = []
@@ -186,10 +195,10 @@ class CoursewareLQRController(Controller):
         if not lim[0] < lim[1]:
             raise QuadrigError(f"controller {self.name}: clip_lo_v = {lim[0]} must be below "
                                f"clip_hi_v = {lim[1]}")
-        self.config = {**c, "q": list(q), "clip_lo_v": lo, "clip_hi_v": hi}
+        self.config = {**c, "q": list(q), "bias_v": bias, "clip_lo_v": lo, "clip_hi_v": hi}
         self.design = courseware_lqr(model, tuple(q), c["r"])
         self.K = np.ascontiguousarray(self.design.K)
-        self.bias = c["bias_v"]
+        self.bias = float(bias)
         self.lo, self.hi = lim
         rl = c["rate_limit_deg_s"]
         self.rate_max = math.radians(rl) if rl > 0 else math.inf

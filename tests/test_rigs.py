@@ -73,10 +73,7 @@ def test_a_bad_rig_is_a_one_line_error_naming_it(tmp_path: Path, rig: str, messa
     assert r.returncode == 2 and message in r.stderr and len(r.stderr.strip().splitlines()) == 1
 
 
-def test_controllers_refuse_a_rig_of_another_input_kind() -> None:
-    with pytest.raises(QuadrigError, match="controller lqr is written for rotor-speed rigs; "
-                       "this rig's input is voltage"):
-        api.run("hover_square", "lqr")
+def test_a_voltage_controller_refuses_a_rotor_speed_rig() -> None:
     with pytest.raises(QuadrigError, match="courseware-lqr is written for voltage rigs"):
         api.run(api.load_scenario("nominal", duration_s=0.1), "courseware-lqr")
     assert "courseware-lqr" not in qc.names() and "courseware-lqr" in qc.all_names()
@@ -142,7 +139,7 @@ def test_runtime_gain_is_the_courseware_design() -> None:
     spec = api.load_scenario("hover_square")
     c = api.make_controller("courseware-lqr", spec)
     assert np.array_equal(c.K, courseware_lqr(api.controllers_model(spec.scenario)).K)
-    assert (c.bias, c.lo, c.hi) == (2.0, 0.0, 24.0)  # the Hover's gain set
+    assert (c.bias, c.lo, c.hi) == (2.0, 0.0, 24.0)  # rig.toml, the Hover's gain set
     assert math.isclose(c.rate_max, 60 * DEG) and math.isclose(c.wn, 2 * math.pi * 20)
 
 
@@ -151,7 +148,7 @@ def test_cli_run_tracks_and_records_volts(tmp_path: Path) -> None:
                 "--scenario", "hover_square", "--duration", "4", "-o", "h.mcap", "--json")
     obj = json.loads(r.stdout)
     assert obj["rig"] == "hover" and obj["input_kind"] == VOLTAGE
-    assert obj["gains_used"].startswith("robust (") and obj["params"]["bias_v"] == 2.0
+    assert obj["gains_used"].startswith("robust (") and obj["params"]["rate_limit_deg_s"] == 60
     rec = load_recording(tmp_path / "h.mcap")
     out = api.run(api.load_scenario("hover_square", duration_s=4.0), "courseware-lqr")
     assert rec.input_kind == VOLTAGE and rec.input_unit == "V"
@@ -225,3 +222,53 @@ def test_a_toy_rig_from_a_folder_runs_and_sweeps(tmp_path: Path) -> None:
     assert all(kb != 1.0 and kd != 1.0 and ki == 1.0 and kj == 1.0 for kb, kd, ki, kj in k)
     after = {p: p.stat().st_mtime_ns for p in (REPO / "models").rglob("*") if p.is_file()}
     assert after == before  # no package file touched
+
+
+# ------------------------------------------------------------------------ the seed's controllers
+
+#: The seed's controllers that track hover_square on the Hover with their default gains
+#: (the Hover's gain set has no entries for them); sliding mode and PID run but leave the
+#: yaw 5.5 and 3.0 deg off at the end (docs/rigs.md), so they only must not diverge.
+TRACK = ("lqr", "gain-scheduled", "feedback-linearization")
+
+
+def test_the_seed_frame_of_the_hover_is_found_from_its_model() -> None:
+    from quadrig_controllers.on_voltage import seed_frame
+
+    p = api.controllers_model(api.load_scenario("hover_square").scenario)
+    rows, signs, motors = seed_frame(p)
+    assert [p.angles[r] for r in rows] == ["pitch", "roll", "yaw"]
+    assert signs.tolist() == [1.0, -1.0, 1.0]  # right-handed: e_pitch x (-e_roll) = e_yaw
+    assert [p.actuators[j] for j in motors] == ["right", "back", "left", "front"]
+
+
+def test_the_seed_allocation_is_the_rigs_linear_voltage_map() -> None:
+    """V = Omega^2 through the equivalent model gives the torques Kf L V + Kt S V."""
+    from quadrig_controllers.on_voltage import equivalent_model, seed_frame
+    from quadrig_mj.plant.analytic import seed_torques
+    from quadrig_mj.plant.voltage import linear_model
+
+    p = api.controllers_model(api.load_scenario("hover_square").scenario)
+    rows, signs, motors = seed_frame(p)
+    V = np.random.default_rng(0).uniform(0.0, 24.0, (50, 4))
+    _, B = linear_model(p)
+    tau_rig = (B[3:] * np.asarray(p.inertia)[:, None]) @ V.T  # (3, 50) in state order
+    tau_seed = seed_torques(equivalent_model(p), np.sqrt(V[:, motors]))
+    assert np.allclose(tau_seed, (signs[:, None] * tau_rig[rows]).T, rtol=1e-12, atol=1e-15)
+    m = equivalent_model(p)  # the collective: every motor at 2 V holds the model's hover
+    assert math.isclose(m.omega_hover ** 2, 2.0, rel_tol=1e-12) and m.Jp == 0.0
+    assert (m.Ix, m.Iy, m.Iz) == (p.inertia[1], p.inertia[2], p.inertia[0])
+
+
+@pytest.mark.parametrize("name", qc.NAMES)
+def test_the_seeds_controllers_run_on_the_hover(name: str) -> None:
+    out = api.run("hover_square", name)
+    r = out.result
+    assert r.input_unit == "V" and np.isfinite(r.x).all()
+    assert r.omega_cmd.min() >= 0.0 and r.omega_cmd.max() <= 24.0
+    if name in TRACK:
+        e = r.x[:, :3] - r.ref[:, :3]
+        assert out.status == "ok", out.message
+        assert (np.sqrt(np.mean(e ** 2, axis=0)) < 0.8 * AMPLITUDE).all()
+    else:
+        assert out.status == "not-regulated", out.message

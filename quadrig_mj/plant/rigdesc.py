@@ -29,6 +29,7 @@ Input kinds (:data:`INPUT_KINDS`):
 
 from __future__ import annotations
 
+import math
 import os
 import re
 import tomllib
@@ -64,7 +65,7 @@ INPUT_KINDS = (VOLTAGE, ROTOR_SPEED)
 _TOP = {"name", "title", "mjcf", "joints", "input", "encoders", "model"}
 _INPUT = {"kind", "actuators"}
 _ENCODER = {"sensor", "counts_per_rev", "sign"}
-_MODEL = {"state", "keyframe"}
+_MODEL = {"state", "keyframe", "collective_v"}
 _NAME = re.compile(r"[a-z0-9][a-z0-9_-]*\Z")
 #: Relative tolerance of the read-back's structural checks (equal gears, equal arms, one
 #: pivot, a diagonal mass matrix): far above rounding, far below any real asymmetry.
@@ -95,6 +96,9 @@ class RigDescription:
     encoders: Mapping[str, Encoder]  # role -> encoder
     state: tuple[str, str, str]  # roles in state order
     keyframe: str
+    #: ``model.collective_v``: the voltage every motor holds at the operating point of the
+    #: controllers' model (the courseware's bias; 0 when not given).
+    collective_v: float = 0.0
 
     @property
     def source(self) -> Path:
@@ -192,9 +196,13 @@ def read_description(name_or_path: str | os.PathLike[str]) -> RigDescription:
         raise QuadrigError(f"{where}: model.state = {state!r} must list {', '.join(ANGLE_ROLES)} "
                            "once each, in the order of the controllers' state")
     keyframe = _str(model_t, "keyframe", where, prefix="model.")
+    cv = model_t.get("collective_v", 0.0)
+    if isinstance(cv, bool) or not isinstance(cv, (int, float)) or not (0 <= cv < math.inf):
+        raise QuadrigError(f"{where}: model.collective_v = {cv!r} must be a finite number >= 0 "
+                           "[V]")
     return RigDescription(folder=folder, name=name, title=title, mjcf=mjcf, joints=joints,
                           kind=kind, actuators=tuple(acts), encoders=encoders,
-                          state=tuple(state), keyframe=keyframe)
+                          state=tuple(state), keyframe=keyframe, collective_v=float(cv))
 
 
 def _parse(src: Path) -> dict[str, Any]:
@@ -452,7 +460,8 @@ class VoltageRig:
             frictionloss=_floats(m.dof_frictionloss[self.dof]), ranges=tuple(ranges),
             counts_per_rev=tuple(e.counts_per_rev for e in enc),
             encoder_sign=tuple(e.sign for e in enc),
-            timestep_s=float(m.opt.timestep))
+            timestep_s=float(m.opt.timestep), collective_v=desc.collective_v,
+            axes=tuple(_floats(e) for e in axis))
 
 
 def _floats(v: Any) -> tuple[float, ...]:

@@ -71,6 +71,11 @@ class VoltageRigParams:
     counts_per_rev: tuple[int, int, int]  # encoder counts per revolution (decoded)
     encoder_sign: tuple[int, int, int]  # angle = sign 2 pi counts / counts_per_rev
     timestep_s: float
+    #: The voltage every motor holds at the controllers' operating point [V]
+    #: (``rig.toml`` ``model.collective_v``; 0: none given).
+    collective_v: float = 0.0
+    #: (3, 3) each angle joint's axis in the world frame at the keyframe (state order).
+    axes: tuple[tuple[float, float, float], ...] = ()
 
 
 def linear_model(p: VoltageRigParams) -> tuple[np.ndarray, np.ndarray]:
