@@ -34,8 +34,8 @@ from quadrig_mj.sim.verdict import passed
 from quadrig_mj.sim.reference import Reference, parse_steps  # noqa: F401
 from quadrig_mj.sim.scenario import operating_input
 from quadrig_mj.sim.scenarios import ScenarioSpec, controllers_model, load_scenario as _load
-from quadrig_mj.studies.tuning import (GAINS, GainSet, Gains, controller_config,  # noqa: F401
-                                      gain_set, make_controller)
+from quadrig_mj.sim.gains import (GAINS, GainSet, Gains, controller_config,  # noqa: F401
+                                  gain_set, make_controller)
 
 def load_scenario(name_or_path: str | Path = "nominal", *,
                   initial_angles_rad: Sequence[float] | None = None,

@@ -272,3 +272,32 @@ def test_the_seeds_controllers_run_on_the_hover(name: str) -> None:
         assert (np.sqrt(np.mean(e ** 2, axis=0)) < 0.8 * AMPLITUDE).all()
     else:
         assert out.status == "not-regulated", out.message
+
+
+# ------------------------------------------------------------------------ gains below studies
+
+def test_a_run_imports_no_studies_and_returns_its_config(tmp_path: Path) -> None:
+    code = ("import sys\n"
+            "from quadrig_mj.cli.main import main\n"
+            "rc = main(['run', '--controller', 'lqr', '--duration', '0.05', '--no-record',"
+            " '--json'])\n"
+            "print(sorted(m for m in sys.modules if m.startswith('quadrig_mj.studies')))\n")
+    r = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True,
+                       text=True, timeout=120)
+    assert r.stdout.strip().splitlines()[-1] == "[]", r.stdout + r.stderr
+    from quadrig_mj.studies import tuning
+    from quadrig_mj.sim import gains
+
+    assert tuning.gain_set is gains.gain_set and tuning.GainSet is gains.GainSet  # re-exported
+    spec = api.load_scenario("nominal", duration_s=0.05)
+    out = api.run(spec, "pid", config={"kd_psi": 2.0})
+    assert dict(out.config) == api.controller_config("pid", spec, {"kd_psi": 2.0})
+    assert out.config["kd_psi"] == 2.0
+
+
+def test_tune_takes_the_rig(tmp_path: Path) -> None:
+    r = quadrig(tmp_path, "tune", "lqr", "--rig", "hover", "--scenario", "hover_square",
+                "--max-evaluations", "2", "--grid-points", "1",
+                "--no-regulation-checks", "--workers", "1", "--out", "t.toml")
+    assert r.returncode == 0, r.stderr
+    assert 'scenario = "hover_square"' in (tmp_path / "t.toml").read_text()

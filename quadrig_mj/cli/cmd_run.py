@@ -109,8 +109,9 @@ def run(args: argparse.Namespace) -> int:
     from quadrig_mj.cli import overrides
 
     sets = overrides.overrides(args.set, [name])[name]
-    config = api.controller_config(name, spec, sets, gains=gains)
-    overrides.check(name, api.controllers_model(spec.scenario), config, sets)
+    if sets:  # a value the controller refuses fails here, before the recording starts
+        overrides.check(name, api.controllers_model(spec.scenario),
+                        api.controller_config(name, spec, sets, gains=gains), sets)
     meta = gains.metadata(name, spec)
     if sets:
         meta["gains_used"] += f" + --set {overrides.describe(sets)}"
@@ -124,7 +125,7 @@ def run(args: argparse.Namespace) -> int:
     with RunRecording(args, spec.name, name, metrics_for(spec), metadata=meta) as rr, \
             live_observers(args, metrics_for(spec)) as live:
         out = api.run(spec, name, config=sets, gains=gains, observers=rr.observers + live)
-    config = dict(out.config)  # what the run resolved (the same as above)
+    config = dict(out.config)  # the parameters the run resolved (api.RunOutput.config)
     notes = rr.finish()
     m = out.metrics
     sc = spec.scenario

@@ -43,6 +43,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help=f"controller: {controllers_help()}; or all (every registered one)")
     p.add_argument("--scenario", default=None,
                    help="tuning scenario (default nominal, the seed's)")
+    from quadrig_mj.cli.names import add_rig_argument
+    add_rig_argument(p)
     p.add_argument("--max-evaluations", type=int, default=None, metavar="N",
                    help="run budget (default: per controller, tuning.DEFAULT_SETTINGS)")
     p.add_argument("--grid-points", type=int, default=None, metavar="G",
@@ -153,7 +155,7 @@ def run(args: argparse.Namespace) -> int:
     else:  # --check: the gains in use; writing: never into the installed package
         path = tuning.PAPER_PATH if args.check else DEFAULT_OUT
     names = _controllers(args)
-    spec = load_scenario(args.scenario or tuning.TUNING_SCENARIO)
+    spec = load_scenario(args.scenario or tuning.TUNING_SCENARIO).with_rig(args.rig)
     if args.quick and spec.scenario.duration_s > tuning.QUICK_DURATION_S:
         spec = spec.with_overrides(duration_s=tuning.QUICK_DURATION_S)
     if not args.check:  # tune always replaces its file

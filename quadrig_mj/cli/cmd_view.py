@@ -19,14 +19,16 @@ from quadrig_mj.errors import QuadrigError
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    from quadrig_controllers import NAMES
+    from quadrig_controllers import all_names
 
     p = sub.add_parser("view", help="run a controller in MuJoCo's interactive viewer",
                        description=__doc__)
-    p.add_argument("--controller", choices=NAMES, default=None,
+    p.add_argument("--controller", choices=all_names(), default=None,
                    help="controller (default: the one the scenario file names)")
     p.add_argument("--scenario", default="nominal",
                    help="built-in scenario name or a scenario .toml file (default nominal)")
+    from quadrig_mj.cli.names import add_rig_argument
+    add_rig_argument(p)
     from quadrig_mj.cli.gains import add_gains_argument
     add_gains_argument(p)
     from quadrig_mj.cli.overrides import add_set_argument
@@ -83,7 +85,7 @@ def run(args: argparse.Namespace) -> int:
         raise QuadrigError(f"view: --speed {args.speed!r} must be a finite number > 0")
     from quadrig_mj import api
 
-    spec = api.load_scenario(args.scenario)
+    spec = api.load_scenario(args.scenario, rig=args.rig)
     name = args.controller or spec.controller
     if name is None:
         raise QuadrigError(f"view: scenario {spec.name} names no controller: give --controller")

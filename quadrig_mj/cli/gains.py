@@ -1,7 +1,7 @@
 """``--gains paper|robust|defaults|FILE``: the one option of every command that runs a
 controller (read without importing numpy or MuJoCo, so ``quadrig --help`` stays fast).
 
-The value is resolved by :func:`quadrig_mj.studies.tuning.gain_set`, which checks it (a bad
+The value is resolved by :func:`quadrig_mj.sim.gains.gain_set`, which checks it (a bad
 name, a missing, unreadable or malformed file: one line naming it).
 """
 
@@ -10,7 +10,7 @@ from __future__ import annotations
 import argparse
 
 #: The help text of ``--gains`` (the names and the default are those of
-#: ``quadrig_mj.studies.tuning.GAINS`` and ``DEFAULT_GAINS``; a test checks they agree).
+#: ``quadrig_mj.sim.gains.GAINS`` and ``DEFAULT_GAINS``; a test checks they agree).
 HELP = ("gains: paper = least ITSE on nominal from the seed's start, as the seed tunes "
         "(controllers/gains/paper.toml); robust = tuned over plants, starts and realistic "
         "sensors (controllers/gains/robust.toml); defaults = each controller's own "
