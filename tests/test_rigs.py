@@ -301,3 +301,19 @@ def test_tune_takes_the_rig(tmp_path: Path) -> None:
                 "--no-regulation-checks", "--workers", "1", "--out", "t.toml")
     assert r.returncode == 0, r.stderr
     assert 'scenario = "hover_square"' in (tmp_path / "t.toml").read_text()
+
+
+def test_export_names_a_voltage_rigs_columns(tmp_path: Path) -> None:
+    r = quadrig(tmp_path, "run", "--rig", "hover", "--controller", "courseware-lqr",
+                "--scenario", "hover_square", "--duration", "0.5", "-o", "h.mcap")
+    assert r.returncode in (0, 1), r.stderr  # 0.5 s does not reach the levels
+    e = quadrig(tmp_path, "export", "h.mcap", "--csv", "ex")
+    assert e.returncode == 0, e.stderr
+    head = (tmp_path / "ex" / "commands.csv").read_text().splitlines()[0].split(",")
+    assert head[:6] == ["t_s", "v_front", "v_back", "v_right", "v_left", "saturated"]
+    st = (tmp_path / "ex" / "states.csv").read_text().splitlines()
+    assert st[0].split(",")[:4] == ["t_s", "yaw_rad", "pitch_rad", "roll_rad"]
+    assert float(st[300].split(",")[10]) == 2.0  # v_front: the 2 V bias at rest
+    v = quadrig(tmp_path, "render", "h.mcap", "-o", "h.mp4")  # the scene is the seed's
+    assert v.returncode == 2 and "a recording of a voltage rig (hover) is not rendered" in \
+        v.stderr and len(v.stderr.strip().splitlines()) == 1

@@ -317,6 +317,10 @@ def overlay_text(t_s: float, x: np.ndarray) -> tuple[str, str]:
 
 def iter_frames(rec: Recording, opts: VideoOptions) -> Iterator[np.ndarray]:
     """Rendered frames of ``rec``, one at a time (the same buffer is reused)."""
+    if rec.input_kind != "rotor-speed":  # the scene (models/scene.xml) frames the seed's rig
+        raise QuadrigError(f"{rec.path}: a recording of a {rec.input_kind} rig "
+                           f"({rec.run.get('rig', '?')}) is not rendered yet: the scene and its "
+                           "cameras are the seed's rig's (docs/rigs.md)")
     if opts.attached_model and not rec.mjcf:
         raise QuadrigError(f"{rec.path} has no MJCF attachment (--attached-model)")
     model = build_scene(rec.mjcf if opts.attached_model else None, opts.width, opts.height)

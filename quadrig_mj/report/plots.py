@@ -20,7 +20,9 @@ display needed); the format follows the file's suffix (``.png`` or ``.svg``).
 :func:`export_tables` writes the same arrays as tables, one file per topic: ``states``
 (one row per recorded state), ``commands`` (one row per control command, with the
 controller's ``info``) and ``run`` (the metadata, one ``key,value`` row each), as CSV or
-Parquet (pyarrow).
+Parquet (pyarrow). Columns are named by the rig: ``phi_rad``, ..., ``omega1_rad_s``,
+``omega1_cmd_rad_s`` on the seed's rig; ``yaw_rad``, ..., ``v_front``, ... [V] (states: the
+voltage held before the row; commands: the command) on a voltage rig such as the Hover.
 
 :func:`plot_runs_with_saturation` draws runs of the scripted API side by side (angles;
 rotor speeds commanded against actual with the saturated periods shaded): the robustness
@@ -215,19 +217,27 @@ def plot_runs_with_saturation(runs: Mapping[str, Any], path: str | Path,
 def tables(rec: Any) -> dict[str, dict[str, np.ndarray | list[str]]]:
     """The recording as columns: ``states``, ``commands`` and ``run`` (module doc)."""
     states: dict[str, Any] = {"t_s": rec.t}
-    for i, n in enumerate(("phi", "theta", "psi")):
+    volts = rec.input_kind == "voltage"
+    angles = rec.angle_names if volts else ("phi", "theta", "psi")
+    for i, n in enumerate(angles):
         states[f"{n}_rad"] = rec.x[:, i]
-    for i, n in enumerate(("phi", "theta", "psi")):
+    for i, n in enumerate(angles):
         states[f"{n}_dot_rad_s"] = rec.x[:, 3 + i]
-    for i, n in enumerate(("phi", "theta", "psi")):
+    for i, n in enumerate(angles):
         states[f"{n}_ref_rad"] = rec.reference[:, i]
-    for j in range(4):
-        states[f"omega{j + 1}_rad_s"] = rec.omega[:, j]
-    for j in range(4):
-        states[f"thrust{j + 1}_n"] = rec.thrust_n[:, j]
+    # a voltage rig's inputs by its actuators' names, in volts (v_front, ...: the columns
+    # of the fit's CSV logs, docs/rigs.md); the seed's rotors by number
+    inputs = ([f"v_{u}" for u in rec.input_names] if volts
+              else [f"omega{j + 1}" for j in range(4)])
+    unit = "" if volts else "_rad_s"
+    for j, n in enumerate(inputs):
+        states[f"{n}{unit}"] = rec.omega[:, j]
+    for j in range(len(inputs)):
+        states[f"{rec.input_names[j]}_thrust_n" if volts else f"thrust{j + 1}_n"] = \
+            rec.thrust_n[:, j]
     commands: dict[str, Any] = {"t_s": rec.t_cmd}
-    for j in range(4):
-        commands[f"omega{j + 1}_cmd_rad_s"] = rec.omega_cmd[:, j]
+    for j, n in enumerate(inputs):
+        commands[f"{n}{'' if volts else '_cmd_rad_s'}"] = rec.omega_cmd[:, j]
     commands["saturated"] = rec.saturated.astype(np.int8)
     for k, v in rec.info.items():
         v = np.asarray(v, dtype=float)
