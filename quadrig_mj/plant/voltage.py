@@ -75,6 +75,11 @@ class VoltageRigParams:
     #: First-order motor lag: thrust and torque follow the voltage with this time constant
     #: [s] (actuator ``dyntype="filterexact"``); 0: at once. Not in :func:`linear_model`.
     motor_lag_s: float = 0.0
+    #: The voltage every motor holds at the controllers' operating point [V]
+    #: (``rig.toml`` ``model.collective_v``; 0: none given).
+    collective_v: float = 0.0
+    #: (3, 3) each angle joint's axis in the world frame at the keyframe (state order).
+    axes: tuple[tuple[float, float, float], ...] = ()
 
 
 def linear_model(p: VoltageRigParams) -> tuple[np.ndarray, np.ndarray]:
