@@ -13,8 +13,9 @@ coupling (e.g. ``theta_dot psi_dot (Iy - Iz) / Ix``) and the gyroscopic terms wi
 with the tracking error ``e = q - q_ref`` (``e = q`` for regulation; no reference
 acceleration is fed forward), so that, on that model and without saturation, every axis
 follows the designed linear error dynamics ``e_ddot + kd e_dot + kp e = 0`` (natural frequency sqrt(kp), damping
-kd / (2 sqrt(kp))). ``a`` is taken from :func:`quadrig_mj.plant.analytic.seed_accel` minus the
-rotor torques, so the cancelled terms are exactly the model's.
+kd / (2 sqrt(kp))). ``a`` is the model's own drift kernel,
+:func:`quadrig_mj.plant.analytic.seed_drift_row` (what :func:`~quadrig_mj.plant.analytic.seed_accel`
+adds the rotor torques to), so the cancelled terms are exactly the model's.
 
 Mapping to the seed's printed equations: ``U1 = tau_x / l`` is eq. 2.7 and
 ``U2 = tau_y / l`` eq. 2.8 with ``k_1 x = kp_phi phi + kd_phi phi_dot`` (and likewise for
@@ -50,8 +51,8 @@ Options (all off by default: the seed's law):
 Compiled kernels (numba, ``cache=True``; the implementation the class calls):
 
 - ``drift_row(p, x (6,), omega (4,)) -> (a_phi, a_theta, a_psi)`` [rad/s^2], ``p`` starting
-  with :func:`model_params` (``Ix, Iy, Iz, Jp``, the spin directions); shared with sliding
-  mode.
+  with :func:`model_params` (``Ix, Iy, Iz, Jp``, the spin directions): the seed model's
+  :func:`~quadrig_mj.plant.analytic.seed_drift_row` itself; shared with sliding mode.
 - ``feedback_linearization_row(p, x, omega, ref, z, w, tau, u_z, u_w, aux)``: the law for
   one run in the torque-law row signature of
   :func:`~quadrig_controllers.allocation.law_rows` (``p`` = the controller's ``params``,
@@ -69,8 +70,8 @@ import numba
 import numpy as np
 
 from quadrig_mj import jit  # noqa: F401  (kernel cache directory, compile notice)
-from quadrig_mj.plant.analytic import LumpedParams
-from quadrig_mj.plant.params import SPIN
+from quadrig_mj.plant.analytic import (N_DRIFT, P_I, P_JP, P_SPIN, LumpedParams, drift_params,
+                                       seed_drift_row)
 
 from ._config import checked
 from .allocation import law_rows
@@ -88,8 +89,9 @@ OUTER_OPTIONS: Mapping[str, Any] = {"integral": False, "integral_limit": 2.0,
                                     "spinup_feedforward": False}
 
 #: Layout of the model part of a law's parameter vector (:func:`model_params`): the
-#: inertias ``Ix, Iy, Iz`` [kg m^2], ``Jp`` [kg m^2], the spin directions of rotors 1..4.
-M_I, M_JP, M_SPIN, N_MODEL = 0, 3, 4, 8
+#: inertias ``Ix, Iy, Iz`` [kg m^2], ``Jp`` [kg m^2], the spin directions of rotors 1..4 --
+#: the drift part of the seed model's own layout (:data:`quadrig_mj.plant.analytic.P_I` ...).
+M_I, M_JP, M_SPIN, N_MODEL = P_I, P_JP, P_SPIN, N_DRIFT
 #: Feedback linearization's parameters after the model part: ``kp`` (3) [1/s^2], ``kd`` (3)
 #: [1/s], ``ki`` (3) [1/s^3], the integral flag (1.0 = on).
 FL_KP, FL_KD, FL_KI, FL_INTEGRAL = 8, 11, 14, 17
@@ -97,22 +99,13 @@ FL_KP, FL_KD, FL_KI, FL_INTEGRAL = 8, 11, 14, 17
 
 def model_params(model: LumpedParams) -> np.ndarray:
     """The model part (float64, layout ``M_*``) of a torque law's parameter vector."""
-    return np.concatenate([[model.Ix, model.Iy, model.Iz, model.Jp], SPIN])
+    return drift_params(model)
 
 
-@numba.njit(cache=True)
-def drift_row(p: np.ndarray, x: np.ndarray, omega: np.ndarray) -> tuple[float, float, float]:
-    """Nonlinear part of eqs. 2.1-2.3 (accelerations without the rotor torques) [rad/s^2]:
-    the rigid-body coupling and the gyroscopic terms with the net rotor speed of ``omega``
-    (4,) [rad/s], for the state ``x`` (6,) [rad, rad/s]; ``p`` starts with
-    :func:`model_params`."""
-    ix, iy, iz, jp = p[M_I], p[M_I + 1], p[M_I + 2], p[M_JP]
-    wr = (p[M_SPIN] * omega[0] + p[M_SPIN + 1] * omega[1] + p[M_SPIN + 2] * omega[2]
-          + p[M_SPIN + 3] * omega[3])
-    dphi, dtheta, dpsi = x[3], x[4], x[5]
-    return (dtheta * dpsi * (iy - iz) / ix - jp / ix * dtheta * wr,
-            dphi * dpsi * (iz - ix) / iy + jp / iy * dphi * wr,
-            dtheta * dphi * (ix - iy) / iz)
+#: Nonlinear part of eqs. 2.1-2.3 (accelerations without the rotor torques) [rad/s^2]: the
+#: seed model's kernel :func:`quadrig_mj.plant.analytic.seed_drift_row` (``p`` starts with
+#: :func:`model_params`).
+drift_row = seed_drift_row
 
 
 @numba.njit(cache=True)

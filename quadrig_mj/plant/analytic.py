@@ -9,7 +9,13 @@ Conventions (see docs/model.md):
 * ``d`` is the drag *torque* coefficient [N m s^2]: Q_i = d Omega_i^2 (no lever arm).
 
 The seed's model (:func:`seed_accel`) is parameterised by :class:`SeedConventions` so both the
-equations as printed and the corrected ones are available. The exact model
+equations as printed and the corrected ones are available. Its law is written once, as
+compiled row kernels (numba): :func:`seed_drift_row` (the coupling and gyroscopic terms,
+which the feedback-linearization and sliding-mode controllers cancel), :func:`seed_torques_row`
+and :func:`seed_accel_row`, on a parameter vector laid out as :data:`P_I` ... (:func:`seed_params`);
+the numpy functions (:func:`net_rotor_speed`, :func:`seed_torques`, :func:`seed_accel`,
+:func:`seed_rhs`) call them row by row, and so do the seed-equations engine and the board's
+freeze-guard predictor (:mod:`quadrig_mj.sim.seedstep`). The exact model
 (:class:`ExactModel`) is a rigid multibody model of rings, frame and spinning propellers,
 written independently of MuJoCo from the parameters read off the compiled MJCF; it is
 written with generic numpy arithmetic so that complex-step differentiation gives its exact
@@ -20,8 +26,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
+from quadrig_mj import jit  # noqa: F401  (kernel cache directory, compile notice)
 from quadrig_mj.plant.params import ROTOR_DIRECTIONS, SPIN, RigParams
 
 # ----------------------------------------------------------------------------- lumped model
@@ -75,55 +83,143 @@ PRINTED = SeedConventions(yaw_lever=True, yaw_sign=+1.0)
 CORRECTED = SeedConventions(yaw_lever=False, yaw_sign=-1.0)
 
 
-def net_rotor_speed(omega: np.ndarray) -> np.ndarray:
-    """Omega_r = O2 + O4 - O1 - O3 [rad/s] over the last axis (``omega`` (..., 4) [rad/s]).
+#: Layout of a seed-model parameter vector (:func:`seed_params`): the inertias ``Ix, Iy, Iz``
+#: [kg m^2] at ``P_I``, ``Jp`` [kg m^2] at ``P_JP``, the spin directions of rotors 1..4 at
+#: ``P_SPIN`` -- the drift's part, ``N_DRIFT`` values, with which the controllers' torque laws
+#: start their own parameter vectors -- then the arm ``l`` [m], ``b`` [N s^2], ``d``
+#: [N m s^2], the yaw torque's sign and lever (:class:`SeedConventions`); ``N_SEED`` in all.
+P_I, P_JP, P_SPIN, N_DRIFT = 0, 3, 4, 8
+P_L, P_B, P_D, P_YAW_SIGN, P_YAW_LEVER, N_SEED = 8, 9, 10, 11, 12, 13
 
-    Summed elementwise in a fixed order (no BLAS dot), so each row of a stacked ``omega``
-    gives the same bits as that row alone.
-    """
-    w = np.asarray(omega)
-    return SPIN[0] * w[..., 0] + SPIN[1] * w[..., 1] + SPIN[2] * w[..., 2] + SPIN[3] * w[..., 3]
+
+def drift_params(p: LumpedParams) -> np.ndarray:
+    """The drift part (layout ``P_I``, ``P_JP``, ``P_SPIN``) of a seed parameter vector."""
+    return np.concatenate([[p.Ix, p.Iy, p.Iz, p.Jp], SPIN]).astype(float)
+
+
+def seed_params(p: LumpedParams, conv: SeedConventions = CORRECTED) -> np.ndarray:
+    """The parameter vector of the seed's model (layout ``P_*``, (..., :data:`N_SEED`)):
+    one vector for scalar parameters, one row per run for a :class:`LumpedParams` of
+    arrays (:func:`quadrig_mj.sim.seedstep.stack_params`)."""
+    vals = [p.Ix, p.Iy, p.Iz, p.Jp, *SPIN, p.l, p.b, p.d, conv.yaw_sign,
+            p.l if conv.yaw_lever else 1.0]
+    return np.stack(np.broadcast_arrays(*[np.asarray(v, dtype=float) for v in vals]), axis=-1)
+
+
+@numba.njit(cache=True)
+def net_rotor_speed_row(spin: np.ndarray, omega: np.ndarray) -> float:
+    """Omega_r = sum of ``spin[i] * omega[i]`` [rad/s] (``spin``: the rotors' spin
+    directions; O2 + O4 - O1 - O3 on this rig), summed in rotor order."""
+    return spin[0] * omega[0] + spin[1] * omega[1] + spin[2] * omega[2] + spin[3] * omega[3]
+
+
+@numba.njit(cache=True)
+def seed_drift_row(p: np.ndarray, x: np.ndarray, omega: np.ndarray) -> tuple[float, float, float]:
+    """The nonlinear part of eqs. 2.1-2.3 (the accelerations without the rotor torques)
+    [rad/s^2]: the rigid-body coupling and the gyroscopic terms with the net rotor speed of
+    ``omega`` (4,) [rad/s], for the state ``x`` (6,) [rad, rad/s]; ``p`` starts with the
+    drift part of the ``P_*`` layout."""
+    ix, iy, iz, jp = p[P_I], p[P_I + 1], p[P_I + 2], p[P_JP]
+    wr = net_rotor_speed_row(p[P_SPIN:P_SPIN + 4], omega)
+    dphi, dtheta, dpsi = x[3], x[4], x[5]
+    return (dtheta * dpsi * (iy - iz) / ix - jp / ix * dtheta * wr,
+            dphi * dpsi * (iz - ix) / iy + jp / iy * dphi * wr,
+            dtheta * dphi * (ix - iy) / iz)
+
+
+@numba.njit(cache=True)
+def seed_torques_row(p: np.ndarray, omega: np.ndarray, out: np.ndarray) -> None:
+    """Rotor torques on the frame (tau_x, tau_y, tau_z) [N m] of eqs. 2.1-2.3 into ``out``
+    (3,), from the rotor speeds ``omega`` (4,) [rad/s] (``p``: layout ``P_*``)."""
+    w0, w1, w2, w3 = omega[0] * omega[0], omega[1] * omega[1], omega[2] * omega[2], \
+        omega[3] * omega[3]
+    out[0] = p[P_L] * p[P_B] * (w3 - w1)
+    out[1] = p[P_L] * p[P_B] * (w2 - w0)
+    out[2] = p[P_YAW_SIGN] * p[P_YAW_LEVER] * p[P_D] * (w1 + w3 - w0 - w2)
+
+
+@numba.njit(cache=True)
+def seed_accel_row(p: np.ndarray, x: np.ndarray, omega: np.ndarray, out: np.ndarray) -> None:
+    """The angular accelerations (phi_ddot, theta_ddot, psi_ddot) of eqs. 2.1-2.3 [rad/s^2]
+    into ``out`` (3,): :func:`seed_drift_row` plus :func:`seed_torques_row` over the inertias."""
+    a0, a1, a2 = seed_drift_row(p, x, omega)
+    tau = np.empty(3)
+    seed_torques_row(p, omega, tau)
+    out[0] = a0 + tau[0] / p[P_I]
+    out[1] = a1 + tau[1] / p[P_I + 1]
+    out[2] = a2 + tau[2] / p[P_I + 2]
+
+
+@numba.njit(cache=True)
+def _torques_rows(P: np.ndarray, omega: np.ndarray, out: np.ndarray) -> None:
+    for i in range(omega.shape[0]):
+        seed_torques_row(P[i], omega[i], out[i])
+
+
+@numba.njit(cache=True)
+def _accel_rows(P: np.ndarray, x: np.ndarray, omega: np.ndarray, out: np.ndarray) -> None:
+    for i in range(x.shape[0]):
+        seed_accel_row(P[i], x[i], omega[i], out[i])
+
+
+@numba.njit(cache=True)
+def _net_rows(spin: np.ndarray, omega: np.ndarray, out: np.ndarray) -> None:
+    for i in range(omega.shape[0]):
+        out[i] = net_rotor_speed_row(spin, omega[i])
+
+
+def _rows(lead: tuple[int, ...], a: np.ndarray, width: int) -> np.ndarray:
+    """``a`` broadcast to ``lead + (width,)`` as contiguous float64 rows (M, width)."""
+    b = np.broadcast_to(np.asarray(a, dtype=float), lead + (width,))
+    return np.ascontiguousarray(b).reshape(-1, width)
+
+
+def net_rotor_speed(omega: np.ndarray) -> np.ndarray:
+    """Omega_r = O2 + O4 - O1 - O3 [rad/s] over the last axis (``omega`` (..., 4) [rad/s]):
+    :func:`net_rotor_speed_row` row by row (a float for one row of 4)."""
+    w = np.asarray(omega, dtype=float)
+    out = np.empty(w.shape[:-1])
+    _net_rows(np.asarray(SPIN, dtype=float), _rows(w.shape[:-1], w, 4), out.reshape(-1))
+    return out if out.ndim else out[()]
 
 
 def seed_torques(p: LumpedParams, omega: np.ndarray,
                  conv: SeedConventions = CORRECTED) -> np.ndarray:
-    """Rotor torques on the frame (tau_x, tau_y, tau_z) [N m] per eqs. 2.1-2.3.
+    """Rotor torques on the frame (tau_x, tau_y, tau_z) [N m] per eqs. 2.1-2.3
+    (:func:`seed_torques_row`).
 
     ``omega`` (..., 4) rotor speeds [rad/s]; returns (..., 3), broadcasting over the
     leading axes (a single run is ``omega`` of shape (4,)).
     """
-    w2 = np.asarray(omega) ** 2
-    lever = p.l if conv.yaw_lever else 1.0
-    return np.stack([p.l * p.b * (w2[..., 3] - w2[..., 1]),
-                     p.l * p.b * (w2[..., 2] - w2[..., 0]),
-                     conv.yaw_sign * lever * p.d
-                     * (w2[..., 1] + w2[..., 3] - w2[..., 0] - w2[..., 2])], axis=-1)
+    P = seed_params(p, conv)
+    lead = np.broadcast_shapes(np.shape(omega)[:-1], P.shape[:-1])
+    out = np.empty(lead + (3,))
+    _torques_rows(_rows(lead, P, N_SEED), _rows(lead, omega, 4), out.reshape(-1, 3))
+    return out
 
 
 def seed_accel(p: LumpedParams, x: np.ndarray, omega: np.ndarray,
                conv: SeedConventions = CORRECTED) -> np.ndarray:
-    """Angular accelerations (phi_ddot, theta_ddot, psi_ddot) of eqs. 2.1-2.3 [rad/s^2].
+    """Angular accelerations (phi_ddot, theta_ddot, psi_ddot) of eqs. 2.1-2.3 [rad/s^2]
+    (:func:`seed_accel_row`).
 
     The seed treats the Euler-angle rates as body rates and ignores the angles. ``x``
     (..., 6) frame states [rad, rad/s], ``omega`` (..., 4) rotor speeds [rad/s]; returns
-    (..., 3), broadcasting over the leading axes. Elementwise arithmetic only, so a row of a
-    stacked call equals, bit for bit, the same row computed alone.
+    (..., 3), broadcasting over the leading axes (and over runs when ``p`` holds arrays).
+    Row by row, so a row of a stacked call equals, bit for bit, the same row computed alone.
     """
-    x = np.asarray(x)
-    dphi, dtheta, dpsi = x[..., 3], x[..., 4], x[..., 5]
-    wr = net_rotor_speed(omega)
-    tau = seed_torques(p, omega, conv)
-    return np.stack([
-        dtheta * dpsi * (p.Iy - p.Iz) / p.Ix - p.Jp / p.Ix * dtheta * wr + tau[..., 0] / p.Ix,
-        dphi * dpsi * (p.Iz - p.Ix) / p.Iy + p.Jp / p.Iy * dphi * wr + tau[..., 1] / p.Iy,
-        dtheta * dphi * (p.Ix - p.Iy) / p.Iz + tau[..., 2] / p.Iz,
-    ], axis=-1)
+    P = seed_params(p, conv)
+    lead = np.broadcast_shapes(np.shape(x)[:-1], np.shape(omega)[:-1], P.shape[:-1])
+    out = np.empty(lead + (3,))
+    _accel_rows(_rows(lead, P, N_SEED), _rows(lead, x, 6), _rows(lead, omega, 4),
+                out.reshape(-1, 3))
+    return out
 
 
 def seed_rhs(p: LumpedParams, x: np.ndarray, omega: np.ndarray,
              conv: SeedConventions = CORRECTED) -> np.ndarray:
     """x_dot of the seed's model ((..., 6) from ``x`` (..., 6), ``omega`` (..., 4))."""
-    x = np.asarray(x)
+    x = np.asarray(x, dtype=float)
     a = seed_accel(p, x, omega, conv)
     return np.concatenate([np.broadcast_to(x[..., 3:6], a.shape), a], axis=-1)
 

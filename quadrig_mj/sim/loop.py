@@ -57,7 +57,7 @@ import numpy as np
 from quadrig_controllers.base import accepts_ref, as_batch
 from quadrig_mj.errors import QuadrigError
 from quadrig_mj.limits import MAX_LOOP_BYTES
-from quadrig_mj.plant.analytic import LumpedParams
+from quadrig_mj.plant.analytic import LumpedParams, seed_params
 from quadrig_mj.plant.model import Rig, load_nominal_params
 from quadrig_mj.plant.rotor import aero_rows, drive_rows
 from quadrig_mj.sim.faults import ANGLES, FaultPlan
@@ -330,7 +330,8 @@ class SeedEngine:
         self.iprop, self.iprop_q = r0.prop_dof, r0.prop_qpos
         self.h, self.substeps = float(m.opt.timestep), substeps
         self.params = stack_params([LumpedParams.from_rig(r.params) for r in rigs])
-        self._sub: tuple[bytes, LumpedParams] | None = None  # parameters of a subset of runs
+        #: (N, k) each run's parameter vector (:func:`~quadrig_mj.plant.analytic.seed_params`)
+        self._P = seed_params(self.params)
         self.omega = np.zeros((n, 4))  # the speeds the rotors hold [rad/s]
 
     def reset(self, keyframe: int) -> None:
@@ -350,25 +351,16 @@ class SeedEngine:
         next control period (ideal speed control)."""
         self.omega = np.array(omega, dtype=float)
 
-    def _params(self, ids: np.ndarray) -> LumpedParams:
-        key = ids.tobytes()
-        if self._sub is None or self._sub[0] != key:
-            p = self.params
-            self._sub = key, LumpedParams(**{f.name: getattr(p, f.name)[ids]
-                                             for f in dataclasses.fields(LumpedParams)})
-        return self._sub[1]
-
     def sample(self, ids: np.ndarray | None, scale: np.ndarray | None) -> None:
         """One control period of the runs ``ids`` (None: all) by RK4 at the physics step."""
         if scale is not None:  # Scenario refuses rotor faults on this plant
             raise QuadrigError("the seed's equations model no rotor faults")
         rows = slice(None) if ids is None else ids
-        p = self.params if ids is None else self._params(ids)
+        p = self._P if ids is None else self._P[ids]
         w = self.omega[rows]
         x = np.concatenate([self.qpos[rows][:, self.iq], self.qvel[rows][:, self.iv]], axis=1)
         h = self.h
-        with np.errstate(all="ignore"):  # a diverging run ends on its non-finite state
-            x = seed_rk4(p, x, w, h, self.substeps)
+        x = seed_rk4(p, x, w, h, self.substeps)  # compiled: a diverging run ends on its state
         dt = self.substeps * h
         if ids is None:
             self.qpos[:, self.iq], self.qvel[:, self.iv] = x[:, :3], x[:, 3:]
