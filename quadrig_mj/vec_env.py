@@ -29,8 +29,9 @@ environment on its own ``MjData``).
   ``nthread`` (threads sharing the environments in a step, 1 by default; the compiled
   call releases the GIL) and ``autoreset_mode``.
 * Scenarios the compiled kernels do not step (the board's freeze guard, as in
-  ``realistic``; the seed-equations plant) run each environment's step through the
-  single environment's per-sample loop instead, with the same numbers.
+  ``realistic``) run each environment's step through the single environment's per-sample
+  loop instead, with the same numbers. The seed-equations plant (``nominal_seed``) is
+  compiled too.
 
 Bad input (``num_envs``, an action batch of another shape or with a non-finite value, a
 step before ``reset``) is a one-line :class:`~quadrig_mj.errors.QuadrigError`.
@@ -53,6 +54,7 @@ from quadrig_mj.rl import RigTask, make_task
 from quadrig_mj.sim import kernels, mjc, wholerun
 from quadrig_mj.sim.envstep import vec_step
 from quadrig_mj.sim.loop import Loop
+from quadrig_mj.sim.scenario import SEED_EQUATIONS
 
 #: The autoreset modes offered (gymnasium 1.x's :class:`~gymnasium.vector.AutoresetMode`).
 AUTORESET_MODES = (AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP)
@@ -111,17 +113,22 @@ class RigVectorEnv(VectorEnv):
         """The task's constants for :func:`~quadrig_mj.sim.envstep.vec_step`, from a loop
         of its scenario, and each environment's arrays."""
         n = self.num_envs
+        self._t_off = mjc.time_offset()
         loop = Loop([task.scenario], [task.rig], keep="metrics")
         m = task.rig.model
         sens, act = loop.sensors, loop.actuators
         fk, fs, ff, ft, _ = wholerun.fault_table(loop)[0]
         N = int(loop.n_steps[0])
         self._c0 = int((fk == 0).sum())  # faults at sample 0: the reset's observation applies them
+        eng = loop.engine
+        self._seed = task.scenario.plant_model == SEED_EQUATIONS
         self._const = (
             float(task.omega_hover), float(task.omega_min), float(task.omega_max),
             m._address)
         self._const2 = (
-            mjc.time_offset(), int(m.nq), int(m.nv), int(m.nu), int(m.nbody), loop.iq,
+            self._seed, eng._P[0].copy() if self._seed else np.zeros(1),
+            eng.iprop_q if self._seed else loop.iprop, float(eng.h) if self._seed else 0.0,
+            int(m.nq), int(m.nv), int(m.nu), int(m.nbody), loop.iq,
             loop.iv, loop.iprop, loop.imotor, loop.iaero, int(loop.substeps),
             float(loop.period_s), N, float(loop.eps_t), loop.lo[0].copy(), loop.hi[0].copy(),
             bool(loop.hold[0]), float(loop.sat_limit[0]), float(loop.ff[0, 0]),
@@ -137,7 +144,7 @@ class RigVectorEnv(VectorEnv):
             fk, fs, ff, ft, int(loop.frame_body),
             loop.ref[:, 0].copy() if loop.ref is not None else np.zeros((1, 6)),
             task.obs_low, task.obs_high)
-        self._addrs = np.zeros((n, 5), dtype=np.int64)
+        self._addrs = np.zeros((n, 6), dtype=np.int64)
         self._ks = np.zeros(n, dtype=np.int64)
         self._cs = np.zeros(n, dtype=np.int64)
         self._nsat = np.zeros(n)
@@ -152,9 +159,15 @@ class RigVectorEnv(VectorEnv):
     def _stage(self, i: int) -> None:
         """Environment i's kernel state from its task's freshly reset loop."""
         loop = self.tasks[i].loop
-        d = loop.engine.data
-        self._addrs[i] = (d._address, d.qpos.ctypes.data, d.qvel.ctypes.data,
-                          d.ctrl.ctypes.data, d.xfrc_applied.ctypes.data)
+        eng = loop.engine
+        if self._seed:  # the seed-equations plant's (1, ...) arrays, its clock
+            self._addrs[i] = (0, eng.qpos.ctypes.data, eng.qvel.ctypes.data,
+                              eng.ctrl.ctypes.data, eng.xfrc.ctypes.data, eng._time.ctypes.data)
+        else:
+            d = eng.data
+            self._addrs[i] = (d._address, d.qpos.ctypes.data, d.qvel.ctypes.data,
+                              d.ctrl.ctypes.data, d.xfrc_applied.ctypes.data,
+                              d._address + self._t_off)
         self._ks[i], self._cs[i], self._nsat[i] = loop.k, self._c0, 0.0
         sens, faults = loop.sensors, loop.faults
         self._prev[i], self._rates[i] = sens._angles[0], sens._rates[0]

@@ -94,7 +94,7 @@ def _run_both(v, s, steps, seed, scale=0.5):
 
 
 @pytest.mark.parametrize("case", ["nominal", "reference", "board-faults", "measured-faults",
-                                  "freeze-guard"])
+                                  "seed-equations", "freeze-guard"])
 def test_same_numbers_as_single_environments(case, tmp_path):
     kw = {"time_limit_s": 0.15, "max_initial_angle_rad": 0.6}
     if case == "reference":
@@ -103,6 +103,8 @@ def test_same_numbers_as_single_environments(case, tmp_path):
         path = tmp_path / "vec_faults.toml"
         path.write_text(FAULTS)
         kw.update(scenario=str(path), hardware=BOARD if case == "board-faults" else MEASURED)
+    elif case == "seed-equations":
+        kw.update(scenario="nominal_seed", hardware=BOARD)
     elif case == "freeze-guard":  # not compiled: the per-sample loop, the same numbers
         kw.update(scenario="realistic")
     v, s = _pair(5, **kw)

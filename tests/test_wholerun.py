@@ -261,3 +261,35 @@ def test_one_torque_controller_for_a_batch():
     c = make(name, controllers_model(BASE), cfg)
     a, b = (run_batch(SHORT, [c] * 3, compiled=k) for k in (True, False))
     _assert_runs_same(a, b, "shared")
+
+
+# ------------------------------------------------------------------ the seed-equations plant
+SEED = load_scenario("nominal_seed").scenario
+#: The seed's plant: regulation, the uncertain plant (its own perturbed parameters), the
+#: board with an encoder dropout (the plant models no rotor or torque faults), a stop.
+SEED_CASES = {
+    "nominal": (dataclasses.replace(SEED, duration_s=0.5, **LOOSE), "ok"),
+    "uncertain": (dataclasses.replace(load_scenario("uncertain_seed").scenario, duration_s=0.5,
+                                      **LOOSE), "ok"),
+    "board-dropout": (dataclasses.replace(SEED, duration_s=0.5, hardware=BOARD, faults=(
+        SensorDropout("phi", 0.1, 0.05),), **LOOSE), "ok"),
+    "limit-hit": (dataclasses.replace(SEED, duration_s=0.5, initial_angles_rad=(0.0, 0.0, 3.0),
+                                      initial_rates_rad_s=(0.0, 0.0, 6.0), **LOOSE),
+                  "limit-hit"),
+}
+
+
+@pytest.mark.parametrize("name", ["lqr", "gain-scheduled", "feedback-linearization",
+                                  "sliding-mode", "pid"])
+def test_seed_equations_plant_same_on_both_paths(name):
+    scs = [sc for sc, _ in SEED_CASES.values()]
+    cs = [make(name, controllers_model(sc)) for sc in scs]
+    assert wholerun.covers(scs, cs, False)
+    a, b = run_batch(scs, cs, compiled=True), run_batch(scs, cs, compiled=False)
+    for (case, (sc, status)), ra, rb in zip(SEED_CASES.items(), a, b):
+        if name == "gain-scheduled":  # info only (numpy sums the norm in another order)
+            np.testing.assert_allclose(ra.info.pop("gain_norm"), rb.info.pop("gain_norm"),
+                                       rtol=1e-15)
+        _assert_same(ra, rb, f"{name} {case}")
+        if name == "lqr":
+            assert rb.status == status, (case, rb.message)

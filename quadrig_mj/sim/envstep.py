@@ -83,7 +83,8 @@ def reward_row(qpos: np.ndarray, iq: np.ndarray, r: np.ndarray) -> float:
 
 @numba.njit(cache=True, nogil=True)
 def vec_step(i0: int, i1: int, live: np.ndarray, actions: np.ndarray, a_hover: float,
-             a_lo: float, a_hi: float, m_addr: int, addrs: np.ndarray, t_off: int, nq: int,
+             a_lo: float, a_hi: float, m_addr: int, addrs: np.ndarray, seed: bool,
+             seed_p: np.ndarray, iprop_q: np.ndarray, h: float, nq: int,
              nv: int, nu: int, nbody: int, iq: np.ndarray, iv: np.ndarray, iprop: np.ndarray,
              imotor: np.ndarray, iaero: np.ndarray, substeps: int, period_s: float,
              n_steps: int, eps_t: float, lo: np.ndarray, hi: np.ndarray, hold: bool,
@@ -104,7 +105,9 @@ def vec_step(i0: int, i1: int, live: np.ndarray, actions: np.ndarray, a_hover: f
     next observation into ``obs[i]``, reward into ``reward[i]`` and the
     :func:`~quadrig_mj.sim.kernels.classify_row` code into ``code[i]`` (``RUNNING`` while
     the episode goes on). ``addrs[i]``: environment i's ``MjData`` address and those of its
-    ``qpos``, ``qvel``, ``ctrl`` and ``xfrc_applied`` buffers. Per environment (leading
+    ``qpos``, ``qvel``, ``ctrl``, ``xfrc_applied`` buffers and its clock (with ``seed``: the
+    seed-equations plant's arrays of that layout, no ``MjData``; its parameters ``seed_p``,
+    the propellers' qpos ``iprop_q``, the physics step ``h``). Per environment (leading
     axis): its sample ``ks``, fault-table entry ``cs``, consecutive cut commands ``n_sat``,
     estimator state ``prev``, ``rates``, what its motors get ``sent`` (with the board's
     command history ``sent_hist``), thrust shares ``scale``, frozen encoders ``frozen``, its
@@ -128,14 +131,15 @@ def vec_step(i0: int, i1: int, live: np.ndarray, actions: np.ndarray, a_hover: f
         qvel = mjc.f64_vector(addrs[i, 2], nv)
         ctrl = mjc.f64_vector(addrs[i, 3], nu)
         xfrc = mjc.f64_matrix(addrs[i, 4], nbody, 6)
+        time = mjc.f64_vector(addrs[i, 5], 1)
         k = ks[i]
         omega_of_action_row(actions[i], a_hover, a_lo, a_hi, w)
-        c, n_sat[i] = sample_out(k, w, False, m_addr, d_addr, t_off, qpos, qvel, ctrl, iq,
+        c, n_sat[i] = sample_out(k, w, False, m_addr, d_addr, time, qpos, qvel, ctrl, iq,
                                  iv, iprop, imotor, iaero, substeps, period_s, n_steps, eps_t,
                                  lo, hi, hold, sat_limit, ff, w_lo, w_hi, leveled, level_step,
                                  delay, sent_hist[i], omega0, sent[i], applied, scale[i],
                                  n_sat[i], cmd_out[i], sat_out[i], False, no_sent, x_out[i],
-                                 om_out[i], bad)
+                                 om_out[i], bad, seed, seed_p, iprop_q, h)
         k += 1
         ks[i] = k
         cs[i] = sample_in(k, period_s, qpos, qvel, iq, iv, iprop, cs[i], fault_k, fault_scale,

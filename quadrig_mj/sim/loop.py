@@ -22,7 +22,7 @@ faults (:mod:`quadrig_mj.sim.faults`) and the in-loop statuses
 (:mod:`quadrig_mj.sim.verdict`).
 Runs that the compiled whole-run loop covers (:func:`quadrig_mj.sim.wholerun.covers`:
 built-in LQR / LQI / gain scheduling / feedback linearization / sliding mode / PID on the
-MuJoCo plant, any board but the freeze guard,
+MuJoCo or the seed-equations plant, any board but the freeze guard,
 any faults, no observers) skip the per-sample loop: :func:`run_batch` sets the loop up,
 then runs each of them to its end in one compiled call on its own ``MjData``
 (:func:`quadrig_mj.sim.wholerun.run_compiled`), calling the same kernels, so both paths
@@ -304,6 +304,10 @@ class SeedEngine:
     back. Joint stops end a run through the loop's own classification (``stops = "end"``);
     nothing holds the frame, there is no spin-up reaction, no motor lag and no applied
     torque (the scenario refuses what this plant cannot model).
+
+    The compiled whole-run loop steps these same arrays
+    (:func:`quadrig_mj.sim.wholerun.seed_sample`) with the same kernel as :meth:`sample`
+    (:func:`quadrig_mj.sim.seedstep.seed_rk4_row`), bit for bit.
 
     Integration: classical fixed-step RK4, ``substeps`` steps of the scenario's physics
     step h per control period (1 ms by default) -- not ``solve_ivp``. Between samples the

@@ -9,7 +9,7 @@ their addresses (``MjModel._address``, ``MjData._address``).
 
 ``d->time`` has no array view in the Python bindings; :func:`time_offset` finds its byte
 offset inside ``mjData`` once (by writing two distinct times through the bindings and
-looking for them), and :func:`data_time` reads it in a kernel. :func:`f64_vector` and
+looking for them), and :func:`time_view` gives it as an array a kernel reads. :func:`f64_vector` and
 :func:`f64_matrix` view a data's float64 buffers (``MjData.qpos.ctypes.data`` and the like)
 inside a kernel, so one compiled call can step many ``MjData``.
 """
@@ -23,6 +23,7 @@ from pathlib import Path
 import llvmlite.binding as llvm
 import mujoco
 import numba
+import numpy as np
 from llvmlite import ir
 from numba import types
 from numba.core import cgutils
@@ -62,18 +63,6 @@ def mj_step(typingctx, m_addr, d_addr):  # type: ignore[no-untyped-def]
 
 
 @intrinsic
-def _load_f64(typingctx, addr):  # type: ignore[no-untyped-def]
-    """The double at address ``addr`` (int64)."""
-    sig = types.float64(types.int64)
-
-    def codegen(context, builder, signature, args):  # type: ignore[no-untyped-def]
-        p = builder.inttoptr(args[0], ir.DoubleType().as_pointer())
-        return builder.load(p)
-
-    return sig, codegen
-
-
-@intrinsic
 def _f64_ptr(typingctx, addr):  # type: ignore[no-untyped-def]
     """The address ``addr`` (int64) as a pointer to float64."""
     sig = types.CPointer(types.float64)(types.int64)
@@ -98,10 +87,10 @@ def f64_matrix(addr: int, rows: int, cols: int):  # type: ignore[no-untyped-def]
     return numba.carray(_f64_ptr(addr), (rows, cols))
 
 
-@numba.njit(cache=True)
-def data_time(d_addr: int, offset: int) -> float:
-    """``d->time`` [s] of the ``mjData`` at ``d_addr`` (``offset``: :func:`time_offset`)."""
-    return _load_f64(d_addr + offset)
+def time_view(d: mujoco.MjData) -> np.ndarray:
+    """``d->time`` [s] as a (1,) float64 array viewing the data (the caller keeps ``d``
+    alive), for kernels that step the data and check its clock."""
+    return np.ctypeslib.as_array((ctypes.c_double * 1).from_address(d._address + time_offset()))
 
 
 @functools.cache

@@ -11,7 +11,9 @@ per-sample loop calls, in the same order on the same numbers, so a run gives bit
 the same status, trajectory and metrics on both paths (``tests/test_wholerun.py``).
 
 What it covers (:func:`covers`): the MuJoCo plant (with or without motor lag, stops that
-end the run or hold the frame, any reference), the sensors and board of
+end the run or hold the frame, any reference) and the seed-equations plant (the arrays of
+:class:`~quadrig_mj.sim.loop.SeedEngine`, stepped by :func:`seed_sample` with the seed
+model's own compiled RK4), the sensors and board of
 :mod:`quadrig_mj.sim.hardware` (encoder quantization, angle and rotor-speed noise, rate
 estimation, commanded-speed feedback, command levels, command delay) except the freeze
 guard, the faults of :mod:`quadrig_mj.sim.faults` (their table by sample is worked out
@@ -53,6 +55,7 @@ from quadrig_controllers.pid import PIDController
 from quadrig_controllers.sliding_mode import SlidingModeController
 from quadrig_controllers.torque_step import step_columns, step_setup, torque_step_row
 from quadrig_mj.plant.rotor import aero_ctrl_value, motor_ctrl_value
+from quadrig_mj.sim.seedstep import seed_rk4_row
 from quadrig_mj.sim import hardware, kernels, mjc
 from quadrig_mj.sim.scenario import SEED_EQUATIONS, Scenario
 
@@ -214,6 +217,32 @@ def physics_sample(m_addr: int, d_addr: int, qvel: np.ndarray, ctrl: np.ndarray,
 
 
 @numba.njit(cache=True, nogil=True)
+def seed_sample(p: np.ndarray, qpos: np.ndarray, qvel: np.ndarray, iq: np.ndarray,
+                iv: np.ndarray, iprop: np.ndarray, iprop_q: np.ndarray, omega: np.ndarray,
+                h: float, substeps: int, time: np.ndarray) -> None:
+    """One control period of the seed-equations plant
+    (:class:`~quadrig_mj.sim.loop.SeedEngine`) in its MuJoCo-layout arrays: ``substeps``
+    RK4 steps of ``h`` [s] of the seed's model (parameter vector ``p``,
+    :func:`~quadrig_mj.sim.seedstep.seed_rk4_row`) with the rotors turning at ``omega``
+    (4,) [rad/s] (ideal speed control), the propellers' angles and speeds, the clock
+    ``time`` (1,)."""
+    x = np.empty(6)
+    for j in range(3):
+        x[j] = qpos[iq[j]]
+        x[3 + j] = qvel[iv[j]]
+    out = np.empty(6)
+    seed_rk4_row(p, x, omega, h, substeps, out)
+    for j in range(3):
+        qpos[iq[j]] = out[j]
+        qvel[iv[j]] = out[3 + j]
+    dt = substeps * h
+    for j in range(4):
+        qpos[iprop_q[j]] += omega[j] * dt
+        qvel[iprop[j]] = omega[j]
+    time[0] += dt
+
+
+@numba.njit(cache=True, nogil=True)
 def sample_in(k: int, period_s: float, qpos: np.ndarray, qvel: np.ndarray, iq: np.ndarray,
               iv: np.ndarray, iprop: np.ndarray, c: int, fault_k: np.ndarray,
               fault_scale: np.ndarray, fault_frozen: np.ndarray, fault_torque: np.ndarray,
@@ -258,8 +287,8 @@ def sample_in(k: int, period_s: float, qpos: np.ndarray, qvel: np.ndarray, iq: n
 
 
 @numba.njit(cache=True, nogil=True)
-def sample_out(k: int, w: np.ndarray, cut: bool, m_addr: int, d_addr: int, t_off: int,
-               qpos: np.ndarray, qvel: np.ndarray, ctrl: np.ndarray, iq: np.ndarray,
+def sample_out(k: int, w: np.ndarray, cut: bool, m_addr: int, d_addr: int,
+               time: np.ndarray, qpos: np.ndarray, qvel: np.ndarray, ctrl: np.ndarray, iq: np.ndarray,
                iv: np.ndarray, iprop: np.ndarray, imotor: np.ndarray, iaero: np.ndarray,
                substeps: int, period_s: float, n_steps: int, eps_t: float, lo: np.ndarray,
                hi: np.ndarray, hold: bool, sat_limit: float, ff: float, w_lo: float,
@@ -267,14 +296,15 @@ def sample_out(k: int, w: np.ndarray, cut: bool, m_addr: int, d_addr: int, t_off
                sent_hist: np.ndarray, omega0: np.ndarray, sent: np.ndarray,
                applied: np.ndarray, scale: np.ndarray, n_sat: float, cmd_out: np.ndarray,
                sat_out: np.ndarray, keep_full: bool, sent_out: np.ndarray,
-               x_out: np.ndarray, om_out: np.ndarray,
-               bad_w: np.ndarray) -> tuple[int, float]:
+               x_out: np.ndarray, om_out: np.ndarray, bad_w: np.ndarray, seed: bool,
+               seed_p: np.ndarray, iprop_q: np.ndarray, h: float) -> tuple[int, float]:
     """The second half of sample ``k`` of one run, as :meth:`~quadrig_mj.sim.loop.Loop.act`
     does it, from the rotor-speed commands ``w`` (4,) (``cut``: the controller's own limits
     cut them): the command check, the board (:func:`~quadrig_mj.sim.hardware.quantize_row`,
     :func:`~quadrig_mj.sim.hardware.delay_row`; what the motors get into ``sent``), the
     speed servos, the rotor law and physics (:func:`physics_sample`, thrust shares
-    ``scale``) and the classification of the new state
+    ``scale``; with ``seed``, the seed-equations plant instead, :func:`seed_sample`) and the
+    classification of the new state (``time`` (1,): the plant's clock)
     (:func:`~quadrig_mj.sim.kernels.classify_row`; a run that ends gets its final row in
     ``x_out``, ``om_out``, NaN when diverged). Returns the code (a bad command: copied into
     ``bad_w``, code :data:`~quadrig_mj.sim.kernels.BAD_COMMAND`) and the consecutive cut
@@ -289,12 +319,14 @@ def sample_out(k: int, w: np.ndarray, cut: bool, m_addr: int, d_addr: int, t_off
     sat_out[k] = sat
     if keep_full:
         sent_out[k] = sent
-    for j in range(4):
-        ctrl[imotor[j]] = motor_ctrl_value(sent[j], ff)
-    physics_sample(m_addr, d_addr, qvel, ctrl, iprop, iaero, scale, substeps)
-    code, n_sat = kernels.classify_row(k, mjc.data_time(d_addr, t_off), period_s, eps_t,
-                                       qpos, qvel, iq, lo, hi, hold, n_sat, sat,
-                                       sat_limit, n_steps)
+    if seed:
+        seed_sample(seed_p, qpos, qvel, iq, iv, iprop, iprop_q, sent, h, substeps, time)
+    else:
+        for j in range(4):
+            ctrl[imotor[j]] = motor_ctrl_value(sent[j], ff)
+        physics_sample(m_addr, d_addr, qvel, ctrl, iprop, iaero, scale, substeps)
+    code, n_sat = kernels.classify_row(k, time[0], period_s, eps_t, qpos, qvel, iq, lo, hi,
+                                       hold, n_sat, sat, sat_limit, n_steps)
     if code != kernels.RUNNING:
         if code == kernels.RESET or code == kernels.HUGE:
             x_out[k + 1] = np.nan
@@ -309,7 +341,7 @@ def sample_out(k: int, w: np.ndarray, cut: bool, m_addr: int, d_addr: int, t_off
 
 
 @numba.njit(cache=True, nogil=True)
-def run_one(m_addr: int, d_addr: int, t_off: int, qpos: np.ndarray, qvel: np.ndarray,
+def run_one(m_addr: int, d_addr: int, time: np.ndarray, qpos: np.ndarray, qvel: np.ndarray,
             ctrl: np.ndarray, iq: np.ndarray, iv: np.ndarray, iprop: np.ndarray,
             imotor: np.ndarray, iaero: np.ndarray, substeps: int, period_s: float,
             n_steps: int, eps_t: float, lo: np.ndarray, hi: np.ndarray, hold: bool,
@@ -325,9 +357,12 @@ def run_one(m_addr: int, d_addr: int, t_off: int, qpos: np.ndarray, qvel: np.nda
             fp: np.ndarray, state: np.ndarray, S1: np.ndarray, S2: np.ndarray,
             x_out: np.ndarray, om_out: np.ndarray, cmd_out: np.ndarray, sat_out: np.ndarray,
             info_out: np.ndarray, keep_full: bool, xs_out: np.ndarray, oms_out: np.ndarray,
-            sent_out: np.ndarray, bad_w: np.ndarray) -> tuple[int, int, float]:
+            sent_out: np.ndarray, bad_w: np.ndarray, seed: bool, seed_p: np.ndarray,
+            iprop_q: np.ndarray, h: float) -> tuple[int, int, float]:
     """One run from sample 0 to its end on the ``MjData`` at ``d_addr`` (``qpos``, ``qvel``,
-    ``ctrl``: its arrays), in the per-sample loop's order: :func:`sample_in` (faults, state,
+    ``ctrl``: its arrays; ``time`` (1,) its clock) -- with ``seed``, on the seed-equations
+    plant's arrays instead (parameters ``seed_p``, physics step ``h``) -- in the per-sample
+    loop's order: :func:`sample_in` (faults, state,
     sensors; estimator state ``prev``, ``rates``), the controller (:func:`control_row`),
     :func:`sample_out` (board, rotor law and physics, classification). Histories into
     ``x_out`` (N + 1, 6), ``om_out`` (N + 1, 4), ``cmd_out`` (N, 4), ``sat_out`` (N,),
@@ -370,12 +405,12 @@ def run_one(m_addr: int, d_addr: int, t_off: int, qpos: np.ndarray, qvel: np.nda
             e[:] = xs
         cut = control_row(kind, K, T, M1, M2, fp, state, S1, S2, t, xs, r, e, oms, w,
                           info_out[k])
-        code, n_sat = sample_out(k, w, cut, m_addr, d_addr, t_off, qpos, qvel, ctrl, iq, iv,
+        code, n_sat = sample_out(k, w, cut, m_addr, d_addr, time, qpos, qvel, ctrl, iq, iv,
                                  iprop, imotor, iaero, substeps, period_s, n_steps, eps_t,
                                  lo, hi, hold, sat_limit, ff, w_lo, w_hi, leveled,
                                  level_step, delay, sent_hist, omega0, sent, applied, scale,
                                  n_sat, cmd_out, sat_out, keep_full, sent_out, x_out, om_out,
-                                 bad_w)
+                                 bad_w, seed, seed_p, iprop_q, h)
         if code == kernels.BAD_COMMAND:
             return code, k, n_sat
         if code != kernels.RUNNING:
@@ -452,8 +487,8 @@ def covers(scenarios: Sequence[Scenario], controllers: Sequence[Any],
 
 def covers_scenario(sc: Scenario) -> bool:
     """Whether the compiled kernels step this scenario's plant, sensors and board (the
-    MuJoCo plant, no freeze guard)."""
-    return sc.plant_model != SEED_EQUATIONS and not sc.hardware.freeze_guard
+    MuJoCo plant or the seed's equations; no freeze guard)."""
+    return not sc.hardware.freeze_guard
 
 
 def end_run(loop: Any, i: int, code: int, n_done: int, n_sat: float,
@@ -478,7 +513,7 @@ def run_compiled(loop: Any, controllers: Sequence[Any], nthread: int = 1) -> Non
     for c in controllers:
         if id(c) not in packs:
             packs[id(c)] = KINDS[type(c)](c)
-    t_off = mjc.time_offset()
+    seed = loop.scenarios[0].plant_model == SEED_EQUATIONS  # SeedEngine: its own arrays
     N = loop.x.shape[0] - 1
     infos: list[dict[str, np.ndarray]] = []
     use_ref = loop.ref is not None
@@ -493,14 +528,22 @@ def run_compiled(loop: Any, controllers: Sequence[Any], nthread: int = 1) -> Non
 
     def one(i: int) -> tuple[int, int, float, np.ndarray]:
         p = packs[id(controllers[i])]
-        m, d = eng.models[i], eng.datas[i]
+        if seed:
+            m_addr = d_addr = 0
+            time, qpos, qvel, ctrl = eng._time[i:i + 1], eng.qpos[i], eng.qvel[i], eng.ctrl[i]
+            xfrc, sp, iprop_q, h = eng.xfrc[i], eng._P[i], eng.iprop_q, eng.h
+        else:
+            m, d = eng.models[i], eng.datas[i]
+            m_addr, d_addr, time = m._address, d._address, mjc.time_view(d)
+            qpos, qvel, ctrl, xfrc = d.qpos, d.qvel, d.ctrl, d.xfrc_applied
+            sp, iprop_q, h = z4[0], loop.iprop, 0.0
         info = np.full((N, len(p.info)), np.nan)
         infos[i] = {name: info[:, j] for j, name in enumerate(p.info)}
         bad = np.zeros(4)
         an = sens.angle_noise[:, i] if sens.angle_noise is not None else np.zeros((N + 1, 3))
         rn = sens.rotor_noise[:, i] if sens.rotor_noise is not None else z4
         code, n_done, n_sat = run_one(
-            m._address, d._address, t_off, d.qpos, d.qvel, d.ctrl, loop.iq, loop.iv,
+            m_addr, d_addr, time, qpos, qvel, ctrl, loop.iq, loop.iv,
             loop.iprop, loop.imotor, loop.iaero, loop.substeps, loop.period_s,
             int(loop.n_steps[i]), loop.eps_t, loop.lo[i], loop.hi[i], bool(loop.hold[i]),
             float(loop.sat_limit[i]), float(loop.ff[i, 0]),
@@ -512,12 +555,12 @@ def run_compiled(loop: Any, controllers: Sequence[Any], nthread: int = 1) -> Non
             float(act.lo[i, 0]), float(act.hi[i, 0]), bool(act.leveled[i]),
             float(act.step[i, 0]), int(act.delay_samples[i]), np.empty((N, 4)),
             act.omega_initial[i].copy(), *table[i][:4], loop.faults.frozen is not None,
-            d.xfrc_applied, int(loop.frame_body),
+            xfrc, int(loop.frame_body),
             p.kind, p.K, p.T, p.M1, p.M2, p.fp, p.state.copy(), p.S1.copy(), p.S2.copy(),
             loop.x[:, i], loop.omega[:, i],
             loop.omega_cmd[:, i], loop.saturated[:, i], info, full,
             loop.x_sensed[:, i] if full else z6, loop.omega_sensed[:, i] if full else z4,
-            loop.omega_out[:, i] if full else z4, bad)
+            loop.omega_out[:, i] if full else z4, bad, seed, sp, iprop_q, h)
         return code, n_done, n_sat, bad
 
     infos = [{} for _ in range(loop.n)]
