@@ -22,7 +22,7 @@ faults (:mod:`quadrig_mj.sim.faults`) and the in-loop statuses
 (:mod:`quadrig_mj.sim.verdict`).
 Runs that the compiled whole-run loop covers (:func:`quadrig_mj.sim.wholerun.covers`:
 built-in LQR / LQI / gain scheduling / feedback linearization / sliding mode / PID on the
-MuJoCo plant, any board but the freeze guard,
+MuJoCo or the seed-equations plant, any board but the freeze guard,
 any faults, no observers) skip the per-sample loop: :func:`run_batch` sets the loop up,
 then runs each of them to its end in one compiled call on its own ``MjData``
 (:func:`quadrig_mj.sim.wholerun.run_compiled`), calling the same kernels, so both paths
@@ -57,7 +57,7 @@ import numpy as np
 from quadrig_controllers.base import accepts_ref, as_batch
 from quadrig_mj.errors import QuadrigError
 from quadrig_mj.limits import MAX_LOOP_BYTES
-from quadrig_mj.plant.analytic import LumpedParams
+from quadrig_mj.plant.analytic import LumpedParams, seed_params
 from quadrig_mj.plant.model import Rig, load_nominal_params
 from quadrig_mj.plant.params import ANGLE_JOINTS, MOTORS
 from quadrig_mj.plant.voltage import VOLTAGE
@@ -322,6 +322,10 @@ class SeedEngine:
     nothing holds the frame, there is no spin-up reaction, no motor lag and no applied
     torque (the scenario refuses what this plant cannot model).
 
+    The compiled whole-run loop steps these same arrays
+    (:func:`quadrig_mj.sim.wholerun.seed_sample`) with the same kernel as :meth:`sample`
+    (:func:`quadrig_mj.sim.seedstep.seed_rk4_row`), bit for bit.
+
     Integration: classical fixed-step RK4, ``substeps`` steps of the scenario's physics
     step h per control period (1 ms by default) -- not ``solve_ivp``. Between samples the
     rotor speeds are constant, so the right-hand side is a smooth quadratic in the rates
@@ -347,7 +351,8 @@ class SeedEngine:
         self.iprop, self.iprop_q = r0.prop_dof, r0.prop_qpos
         self.h, self.substeps = float(m.opt.timestep), substeps
         self.params = stack_params([LumpedParams.from_rig(r.params) for r in rigs])
-        self._sub: tuple[bytes, LumpedParams] | None = None  # parameters of a subset of runs
+        #: (N, k) each run's parameter vector (:func:`~quadrig_mj.plant.analytic.seed_params`)
+        self._P = seed_params(self.params)
         self.omega = np.zeros((n, 4))  # the speeds the rotors hold [rad/s]
 
     def reset(self, keyframe: int) -> None:
@@ -367,25 +372,16 @@ class SeedEngine:
         next control period (ideal speed control)."""
         self.omega = np.array(omega, dtype=float)
 
-    def _params(self, ids: np.ndarray) -> LumpedParams:
-        key = ids.tobytes()
-        if self._sub is None or self._sub[0] != key:
-            p = self.params
-            self._sub = key, LumpedParams(**{f.name: getattr(p, f.name)[ids]
-                                             for f in dataclasses.fields(LumpedParams)})
-        return self._sub[1]
-
     def sample(self, ids: np.ndarray | None, scale: np.ndarray | None) -> None:
         """One control period of the runs ``ids`` (None: all) by RK4 at the physics step."""
         if scale is not None:  # Scenario refuses rotor faults on this plant
             raise QuadrigError("the seed's equations model no rotor faults")
         rows = slice(None) if ids is None else ids
-        p = self.params if ids is None else self._params(ids)
+        p = self._P if ids is None else self._P[ids]
         w = self.omega[rows]
         x = np.concatenate([self.qpos[rows][:, self.iq], self.qvel[rows][:, self.iv]], axis=1)
         h = self.h
-        with np.errstate(all="ignore"):  # a diverging run ends on its non-finite state
-            x = seed_rk4(p, x, w, h, self.substeps)
+        x = seed_rk4(p, x, w, h, self.substeps)  # compiled: a diverging run ends on its state
         dt = self.substeps * h
         if ids is None:
             self.qpos[:, self.iq], self.qvel[:, self.iv] = x[:, :3], x[:, 3:]
