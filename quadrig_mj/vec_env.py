@@ -27,11 +27,11 @@ environment on its own ``MjData``).
   ``time_limit_s``, ``max_initial_angle_rad``, ``hardware``, ``gains``) but not
   ``baseline`` (a Python controller per sample: use the single environment), plus
   ``nthread`` (threads sharing the environments in a step, 1 by default; the compiled
-  call releases the GIL) and ``autoreset_mode``.
-* Scenarios the compiled kernels do not step (the board's freeze guard, as in
-  ``realistic``) run each environment's step through the single environment's per-sample
-  loop instead, with the same numbers. The seed-equations plant (``nominal_seed``) is
-  compiled too.
+  call releases the GIL), ``autoreset_mode`` and ``compiled`` (None: the compiled kernels
+  where they step the scenario -- the MuJoCo and the seed-equations plants, every sensor,
+  board and fault model -- else the per-sample loop; False: the per-sample loop).
+* Scenarios the compiled kernels do not step run each environment's step through the
+  single environment's per-sample loop instead, with the same numbers.
 
 Bad input (``num_envs``, an action batch of another shape or with a non-finite value, a
 step before ``reset``) is a one-line :class:`~quadrig_mj.errors.QuadrigError`.
@@ -71,7 +71,7 @@ class RigVectorEnv(VectorEnv):
 
     def __init__(self, num_envs: int = 1, scenario: str = "nominal", *, nthread: int = 1,
                  autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
-                 **options: Any) -> None:
+                 compiled: bool | None = None, **options: Any) -> None:
         n = self.num_envs = _count("num_envs", num_envs)
         self.nthread = min(_count("nthread", nthread), n)
         try:
@@ -96,7 +96,10 @@ class RigVectorEnv(VectorEnv):
         self.metadata = {"autoreset_mode": mode, "render_modes": [],
                          "render_fps": 1.0 / task.control_timestep_s}
         #: Whether the compiled kernels step these environments (else the per-sample loop).
-        self.compiled = wholerun.covers_scenario(task.scenario)
+        self.compiled = compiled is not False and wholerun.covers_scenario(task.scenario)
+        if compiled and not self.compiled:
+            raise QuadrigError(f"compiled = True: the compiled kernels do not step scenario "
+                               f"{task.scenario.name!r} (see quadrig_mj.sim.wholerun)")
         self._rngs: list[np.random.Generator | None] = [None] * n
         self._obs = np.zeros((n, 10))
         self._reward = np.zeros(n)
@@ -155,6 +158,11 @@ class RigVectorEnv(VectorEnv):
         self._x, self._om = np.zeros((n, N + 1, 6)), np.zeros((n, N + 1, 4))
         self._cmd, self._sat = np.zeros((n, N, 4)), np.zeros((n, N), dtype=bool)
         self._code = np.zeros(n, dtype=np.int64)
+        has_guard, gp, gc, g_lo, g_hi = wholerun.guard_args(sens, 0, 0)[:5]
+        self._guard = (has_guard, gp, gc, g_lo, g_hi)
+        self._g_w, self._g_coast = np.zeros((n, 4)), np.zeros((n, 6))
+        self._g_same = np.zeros((n, 3), dtype=np.int64)
+        self._g_flags = np.zeros((n, 3), dtype=bool)
 
     def _stage(self, i: int) -> None:
         """Environment i's kernel state from its task's freshly reset loop."""
@@ -179,6 +187,9 @@ class RigVectorEnv(VectorEnv):
         self._scale[i] = faults.thrust_scale[0]
         self._frozen[i] = faults.frozen[0] if faults.frozen is not None else False
         self._x[i, 0], self._om[i, 0] = loop.x[0, 0], loop.omega[0, 0]
+        if self._guard[0]:  # after the reset's observation (its first prediction)
+            g = wholerun.guard_args(sens, 0, 0)
+            self._g_w[i], self._g_coast[i], self._g_same[i], self._g_flags[i] = g[5:9]
         self._code[i] = kernels.RUNNING
 
     def _finish(self, i: int) -> tuple[bool, bool]:
@@ -196,7 +207,8 @@ class RigVectorEnv(VectorEnv):
                 self._const3[0], self._rn, *self._const3[1:], self._ks, self._cs,
                 self._nsat, self._prev, self._rates, self._sent, self._sent_hist, self._scale,
                 self._frozen, self._x, self._om, self._cmd, self._sat, self._obs, self._reward,
-                self._code)
+                self._code, *self._guard, self._g_w, self._g_coast, self._g_same,
+                self._g_flags)
         n, k = self.num_envs, self.nthread
         if k == 1:
             vec_step(0, n, *args)

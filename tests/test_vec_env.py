@@ -54,9 +54,9 @@ torque_Nm = [0.05, 0.0, -0.02]
 """
 
 
-def _pair(n, mode=AutoresetMode.NEXT_STEP, **kw):
+def _pair(n, mode=AutoresetMode.NEXT_STEP, compiled=None, **kw):
     v = gymnasium.make_vec(ENV_ID, num_envs=n, vectorization_mode="vector_entry_point",
-                           autoreset_mode=mode, **kw)
+                           autoreset_mode=mode, compiled=compiled, **kw)
     s = gymnasium.make_vec(ENV_ID, num_envs=n, vectorization_mode="sync",
                            vector_kwargs={"autoreset_mode": mode}, **kw)
     return v, s
@@ -94,21 +94,26 @@ def _run_both(v, s, steps, seed, scale=0.5):
 
 
 @pytest.mark.parametrize("case", ["nominal", "reference", "board-faults", "measured-faults",
-                                  "seed-equations", "freeze-guard"])
+                                  "seed-equations", "realistic", "guard-dropout",
+                                  "per-sample"])
 def test_same_numbers_as_single_environments(case, tmp_path):
     kw = {"time_limit_s": 0.15, "max_initial_angle_rad": 0.6}
     if case == "reference":
         kw.update(scenario="yaw_step")
-    elif case in ("board-faults", "measured-faults"):
+    elif case in ("board-faults", "measured-faults", "guard-dropout", "per-sample"):
         path = tmp_path / "vec_faults.toml"
         path.write_text(FAULTS)
-        kw.update(scenario=str(path), hardware=BOARD if case == "board-faults" else MEASURED)
+        kw.update(scenario=str(path))
+        if case != "guard-dropout":  # else realistic's own board, with the freeze guard
+            kw.update(hardware=BOARD if case == "board-faults" else MEASURED)
     elif case == "seed-equations":
         kw.update(scenario="nominal_seed", hardware=BOARD)
-    elif case == "freeze-guard":  # not compiled: the per-sample loop, the same numbers
+    elif case == "realistic":  # the board's freeze guard
         kw.update(scenario="realistic")
+    if case == "per-sample":  # forced: each environment's step through its per-sample loop
+        kw.update(compiled=False)
     v, s = _pair(5, **kw)
-    assert v.unwrapped.compiled == (case != "freeze-guard")
+    assert v.unwrapped.compiled == (case != "per-sample")
     ends = _run_both(v, s, 60, seed=7, scale=1.0)
     # episodes end both ways: a stop (terminated) and the time limit (truncated)
     assert ends["terminated"] > 0 and ends["truncated"] > 0, ends

@@ -142,17 +142,15 @@ def test_gain_scheduling_same_on_both_paths(cfg):
 
 
 def test_what_it_does_not_cover_runs_per_sample():
-    real = REAL
-    c = _controller(real, {})
-    assert not wholerun.covers([real], [c], False)
+    c = _controller(BASE, {})
     assert not wholerun.covers([BASE], [c], True)  # observers need every sample
     fl = make("feedback-linearization", controllers_model(BASE))
     assert wholerun.covers([BASE], [fl], False)
     sub = type("SubFL", (type(fl),), {})(controllers_model(BASE))
     assert not wholerun.covers([BASE], [sub], False)  # a subclass may change the law
     with pytest.raises(QuadrigError, match="does not cover"):
-        simulate(real, c, compiled=True)
-    assert simulate(real, c).status == "ok"  # auto: the per-sample loop
+        simulate(BASE, sub, compiled=True)
+    assert simulate(BASE, sub).status == "ok"  # auto: the per-sample loop
 
 
 # ------------------------------------------------------------------ the torque controllers
@@ -293,3 +291,39 @@ def test_seed_equations_plant_same_on_both_paths(name):
         _assert_same(ra, rb, f"{name} {case}")
         if name == "lqr":
             assert rb.status == status, (case, rb.message)
+
+
+# ------------------------------------------------------------------ the board's freeze guard
+GUARDED = {
+    # realistic's board with its freeze guard: a still rig never trips it
+    "realistic": dataclasses.replace(REAL, duration_s=0.4),
+    # an encoder dropout while phi moves: the guard reports the prediction, then lets go
+    # (the guard trips at 0.203 s under LQR and PID, and lets go when phi counts again)
+    "dropout": dataclasses.replace(load_scenario("sensor_dropout").scenario, duration_s=0.6,
+                                   **LOOSE),
+    # a guarded run beside an unguarded one (the batch runs the guard for both)
+    "unguarded": dataclasses.replace(REAL, duration_s=0.4, hardware=BOARD),
+}
+
+
+@pytest.mark.parametrize("name", ["lqr", "feedback-linearization", "sliding-mode", "pid"])
+def test_freeze_guard_same_on_both_paths(name):
+    scs = list(GUARDED.values())
+    cs = [make(name, controllers_model(sc)) for sc in scs]
+    assert wholerun.covers(scs, cs, False)
+    for keep in ("full", "metrics"):
+        a = run_batch(scs, cs, compiled=True, keep=keep)
+        b = run_batch(scs, cs, compiled=False, keep=keep)
+        for case, ra, rb in zip(GUARDED, a, b):
+            _assert_same(ra, rb, f"{name} {case} {keep}")
+            assert ra.events == rb.events, (name, case)
+    full = run_batch(scs, cs, compiled=True)
+    assert not full[0].info["board_freeze_guard"].any()
+    assert "board_freeze_guard" not in full[2].info
+    if name in ("lqr", "pid"):
+        texts = [e[1] for e in full[1].events]
+        assert texts[:2] == ["phi encoder drops out",
+                             "phi freeze guard on: the board reports its prediction"], texts
+        assert texts[-2:] == ["phi encoder counts again",  # a sample's fault events first
+                              "phi freeze guard off: the board reports the reading"], texts
+        assert full[1].info["board_freeze_guard"][:, 0].any()

@@ -98,8 +98,10 @@ def vec_step(i0: int, i1: int, live: np.ndarray, actions: np.ndarray, a_hover: f
              cs: np.ndarray, n_sat: np.ndarray, prev: np.ndarray, rates: np.ndarray,
              sent: np.ndarray, sent_hist: np.ndarray, scale: np.ndarray, frozen: np.ndarray,
              x_out: np.ndarray, om_out: np.ndarray, cmd_out: np.ndarray,
-             sat_out: np.ndarray, obs: np.ndarray, reward: np.ndarray,
-             code: np.ndarray) -> None:
+             sat_out: np.ndarray, obs: np.ndarray, reward: np.ndarray, code: np.ndarray,
+             has_guard: bool, gp: np.ndarray, gc: np.ndarray, g_lo: np.ndarray,
+             g_hi: np.ndarray, g_w: np.ndarray, g_coast: np.ndarray, g_same: np.ndarray,
+             g_flags: np.ndarray) -> None:
     """One control period of the environments ``i0 <= i < i1`` with ``live[i]``: the
     normalized actions ``actions[i]`` (4,) applied at each one's sample ``ks[i]``, then its
     next observation into ``obs[i]``, reward into ``reward[i]`` and the
@@ -111,8 +113,9 @@ def vec_step(i0: int, i1: int, live: np.ndarray, actions: np.ndarray, a_hover: f
     axis): its sample ``ks``, fault-table entry ``cs``, consecutive cut commands ``n_sat``,
     estimator state ``prev``, ``rates``, what its motors get ``sent`` (with the board's
     command history ``sent_hist``), thrust shares ``scale``, frozen encoders ``frozen``, its
-    noise, and its histories ``x_out``, ``om_out``, ``cmd_out``, ``sat_out`` (the run's
-    verdict is taken from them at the end). The other arguments are the task's, common to
+    noise, its histories ``x_out``, ``om_out``, ``cmd_out``, ``sat_out`` (the run's
+    verdict is taken from them at the end) and its freeze guard's state ``g_w``,
+    ``g_coast``, ``g_same``, ``g_flags`` (with ``has_guard``). The other arguments are the task's, common to
     every environment (:func:`~quadrig_mj.sim.wholerun.run_one` names them)."""
     x = np.empty(6)
     om = np.empty(4)
@@ -122,6 +125,7 @@ def vec_step(i0: int, i1: int, live: np.ndarray, actions: np.ndarray, a_hover: f
     applied = np.empty(4)
     bad = np.empty(4)
     no_sent = np.empty((1, 4))
+    no_hist = np.empty((0, 3))
     last = ref.shape[0] - 1
     for i in range(i0, i1):
         if not live[i]:
@@ -147,7 +151,8 @@ def vec_step(i0: int, i1: int, live: np.ndarray, actions: np.ndarray, a_hover: f
                           c == kernels.RUNNING, x_out[i], om_out[i], ideal, has_frozen,
                           sent[i], prev[i], rates[i], angle_noise[i], has_angle_noise, q,
                           alpha, estimated, rotor_noise[i], has_rotor_noise, commanded, x, om,
-                          xs, oms)
+                          xs, oms, has_guard, gp, gc, g_lo, g_hi, g_w[i], g_coast[i],
+                          g_same[i], g_flags[i], no_hist)
         r = ref[min(k, last)]
         observation_row(xs, oms, r, obs_lo, obs_hi, obs[i])
         reward[i] = reward_row(qpos, iq, r)

@@ -34,6 +34,13 @@ from quadrig_mj.sim.verdict import ENDED_EARLY, unmet
 ANGLES = ("phi", "theta", "psi")
 
 
+def guard_event(j: int, on: bool) -> str:
+    """The event text of the board's freeze guard switching on (``on``) or off for angle
+    ``j`` (index into :data:`ANGLES`)."""
+    return (f"{ANGLES[j]} freeze guard on: the board reports its prediction" if on
+            else f"{ANGLES[j]} freeze guard off: the board reports the reading")
+
+
 def _is_int(v: Any) -> bool:
     return isinstance(v, (int, np.integer)) and not isinstance(v, bool)
 

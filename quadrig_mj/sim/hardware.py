@@ -66,8 +66,8 @@ import numpy as np
 
 from quadrig_mj import jit  # noqa: F401  (kernel cache directory, compile notice)
 from quadrig_mj.errors import QuadrigError
-from quadrig_mj.plant.analytic import LumpedParams
-from quadrig_mj.sim.seedstep import seed_rk4, stack_params
+from quadrig_mj.plant.analytic import LumpedParams, seed_params
+from quadrig_mj.sim.seedstep import seed_rk4_row, stack_params
 
 #: Accepted values of :attr:`HardwareConfig.rates`.
 RATE_SOURCES = ("ideal", "estimated")
@@ -218,7 +218,8 @@ def sense_row(x: np.ndarray, omega: np.ndarray, omega_sent: np.ndarray, frozen: 
               has_angle_noise: bool, q: float, alpha: float, estimated: bool,
               rotor_noise: np.ndarray, has_rotor_noise: bool, commanded: bool,
               period_s: float, xs: np.ndarray, oms: np.ndarray) -> None:
-    """One run's sample of the sensors (class :class:`Sensors`, without the freeze guard):
+    """One run's sample of the sensors (class :class:`Sensors`; the freeze guard follows,
+    :func:`guard_row`):
     what the board reads for the true state ``x`` (6,) and rotor speeds ``omega`` (4,) --
     angles and rates into ``xs`` (6,), rotor speeds into ``oms`` (4,) -- given the last
     reading ``prev`` (3,) and rate estimates ``rates`` (3,) (not updated here), the
@@ -300,6 +301,62 @@ def delay_rows(k: int, applied: np.ndarray, sent: np.ndarray, delay: np.ndarray,
     """:func:`delay_row` for N runs (``sent``: (samples, N, 4))."""
     for i in range(applied.shape[0]):
         delay_row(k, applied[i], sent[:, i], delay[i], initial[i], out[i])
+
+
+@numba.njit(cache=True)
+def guard_row(p: np.ndarray, motor_a: float, margin_counts: float, margin_rate: float,
+              lag: float, lo: np.ndarray, hi: np.ndarray, guard: bool, period_s: float,
+              first: bool, w_pred: np.ndarray, coast: np.ndarray, same: np.ndarray,
+              guarded: np.ndarray, prev: np.ndarray, reading: np.ndarray, rates: np.ndarray,
+              omega_sent: np.ndarray, out: np.ndarray) -> None:
+    """The freeze guard of one run for one sample (:class:`Sensors` documents the test):
+    from the last reading ``prev`` (3,), this sample's ``reading`` (3,) and rate estimates
+    ``rates`` (3,), and the commands the motors get ``omega_sent`` (4,), what the board
+    reports into ``out`` (6,: angles, rates). State, updated in place: the predicted rotor
+    speeds ``w_pred`` (4,; ``first``: none yet, they start at ``omega_sent``), the coast
+    ``coast`` (6,), the samples each reading stayed unchanged ``same`` (3,), the guard's
+    flags ``guarded`` (3,) and ``rates``, which becomes the estimator's state (the filter
+    restarted at the predicted rate where a freeze ended). Constants: the controllers' model
+    ``p`` (:func:`~quadrig_mj.plant.analytic.seed_params`), the motors' lag factor
+    ``motor_a``, the margins ``margin_counts`` [rad] and ``margin_rate`` [rad/s], the rate
+    estimate's lag ``lag`` [s], the stops ``lo``, ``hi`` (3,) [rad], whether the run has
+    the guard ``guard``, the sampling period ``period_s`` [s]."""
+    for j in range(4):
+        w_pred[j] = omega_sent[j] if first else w_pred[j] + motor_a * (omega_sent[j] - w_pred[j])
+    pred = np.empty(6)
+    seed_rk4_row(p, coast, w_pred, period_s, 1, pred)
+    for j in range(3):
+        changed = reading[j] != prev[j]
+        same[j] = 0 if changed else same[j] + 1
+        t = same[j] * period_s
+        margin = margin_counts + margin_rate * t + (0.5 * GUARD_ACCEL_MARGIN_RAD_S2) * t * t
+        off = abs(pred[j] - reading[j]) > margin
+        on = (guard and not changed and same[j] >= GUARD_MIN_SAMPLES and lo[j] < reading[j]
+              and reading[j] < hi[j] and (guarded[j] or off))
+        if guarded[j] and changed:  # counting again after a freeze: the predicted rate
+            rates[j] = pred[3 + j]
+        # a fresh count restarts the coast at the reading and at the rate estimate advanced
+        # by its lag along the model's acceleration (the estimate trails the rate by it)
+        accel = (pred[3 + j] - coast[3 + j]) / period_s
+        coast[j] = reading[j] if changed else pred[j]
+        coast[3 + j] = rates[j] + lag * accel if changed else pred[3 + j]
+        guarded[j] = on
+        out[j] = pred[j] if on else reading[j]
+        out[3 + j] = pred[3 + j] if on else rates[j]
+
+
+@numba.njit(cache=True)
+def guard_rows(p: np.ndarray, motor_a: np.ndarray, margin_counts: np.ndarray,
+               margin_rate: np.ndarray, lag: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+               guard: np.ndarray, period_s: float, first: bool, w_pred: np.ndarray,
+               coast: np.ndarray, same: np.ndarray, guarded: np.ndarray, prev: np.ndarray,
+               reading: np.ndarray, rates: np.ndarray, omega_sent: np.ndarray,
+               out: np.ndarray) -> None:
+    """:func:`guard_row` for N runs (every array with a leading N axis)."""
+    for i in range(reading.shape[0]):
+        guard_row(p[i], motor_a[i], margin_counts[i], margin_rate[i], lag[i], lo[i], hi[i],
+                  guard[i], period_s, first, w_pred[i], coast[i], same[i], guarded[i],
+                  prev[i], reading[i], rates[i], omega_sent[i], out[i])
 
 
 class Sensors:
@@ -405,6 +462,7 @@ class Sensors:
                                    "model of every guarded run")
             known = next(m for m in ms if m is not None)
             self.model = stack_params([m if m is not None else known for m in ms])
+            self._P = seed_params(self.model)  # (N, k) its parameter vectors
             self._margin_counts = GUARD_COUNTS * self.q
             self._margin_rate = GUARD_RATE_STEPS * self.alpha * self.q / period_s
             # the rate estimate's lag (module docstring), which the coast's start undoes
@@ -414,12 +472,13 @@ class Sensors:
                                   for c, tau in zip(configs, taus)])
             lags = list(motor_lags_s) if motor_lags_s is not None else [0.0] * n
             self._motor_a = np.array([1.0 if m <= 0 else -math.expm1(-period_s / m)
-                                      for m in lags])[:, None]
+                                      for m in lags])
             self._w_pred: np.ndarray | None = None  # the predicted rotor speeds [rad/s]
-            self._stops = stops_rad if stops_rad is not None else (np.full((n, 3), -np.inf),
-                                                                   np.full((n, 3), np.inf))
+            stops = stops_rad if stops_rad is not None else (np.full((n, 3), -np.inf),
+                                                             np.full((n, 3), np.inf))
+            self._stops = tuple(np.ascontiguousarray(a, dtype=float) for a in stops)
             self._coast = np.zeros((n, 6))
-            self._same = np.zeros((n, 3), dtype=int)
+            self._same = np.zeros((n, 3), dtype=np.int64)
 
     def _read_angles(self, angles: np.ndarray, row: int) -> np.ndarray:
         """:func:`read_angles_row` of every run's angles (N, 3) with noise row ``row``."""
@@ -471,36 +530,24 @@ class Sensors:
 
     def _guard(self, prev: np.ndarray, reading: np.ndarray, rates: np.ndarray,
                omega_sent: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The freeze guard (class docstring) on this sample's readings and rate estimates;
-        keeps the estimator's state and returns what the board reports."""
-        T = self.period_s
-        w = self._w_pred
-        w = omega_sent if w is None else w + self._motor_a * (omega_sent - w)
-        self._w_pred = w
-        with np.errstate(all="ignore"):  # a diverging run ends on its own state
-            pred = seed_rk4(self.model, self._coast, w, T)
-        changed = reading != prev
-        same = np.where(changed, 0, self._same + 1)
-        t = same * T
-        margin = (self._margin_counts[:, None] + self._margin_rate[:, None] * t
-                  + (0.5 * GUARD_ACCEL_MARGIN_RAD_S2) * t * t)
-        off = np.abs(pred[:, :3] - reading) > margin
+        """The freeze guard (class docstring, :func:`guard_rows`) on this sample's readings
+        and rate estimates; keeps the estimator's state and returns what the board
+        reports."""
+        n = self.n
+        first = self._w_pred is None
+        if first:
+            self._w_pred = np.empty((n, 4))
+        rates = np.array(rates, dtype=float)  # becomes the estimator's state
+        guarded = self.guarded.copy()  # a new array: the loop compares it with the last one
+        out = np.empty((n, 6))
         lo, hi = self._stops
-        on = (self.guard[:, None] & ~changed & (same >= GUARD_MIN_SAMPLES)
-              & (lo < reading) & (reading < hi)
-              & (self.guarded | off))
-        # counting again after a freeze: the filter restarts at the predicted rate
-        rates = np.where(self.guarded & changed, pred[:, 3:], rates)
+        guard_rows(self._P, self._motor_a, self._margin_counts, self._margin_rate, self._lag,
+                   lo, hi, self.guard, self.period_s, first, self._w_pred, self._coast,
+                   self._same, guarded, prev, reading, rates,
+                   np.ascontiguousarray(omega_sent, dtype=float), out)
         self._rates, self._angles = rates, reading
-        self._same = same
-        # a fresh count restarts the coast at the reading and at the rate estimate advanced
-        # by its lag along the model's acceleration (the estimate trails the rate by it)
-        accel = (pred[:, 3:] - self._coast[:, 3:]) / T
-        self._coast = np.concatenate([np.where(changed, reading, pred[:, :3]),
-                                      np.where(changed, rates + self._lag[:, None] * accel,
-                                               pred[:, 3:])], axis=1)
-        self.guarded = on
-        return np.where(on, pred[:, :3], reading), np.where(on, pred[:, 3:], rates)
+        self.guarded = guarded
+        return out[:, :3], out[:, 3:]
 
 
 class Actuators:

@@ -22,7 +22,7 @@ faults (:mod:`quadrig_mj.sim.faults`) and the in-loop statuses
 (:mod:`quadrig_mj.sim.verdict`).
 Runs that the compiled whole-run loop covers (:func:`quadrig_mj.sim.wholerun.covers`:
 built-in LQR / LQI / gain scheduling / feedback linearization / sliding mode / PID on the
-MuJoCo or the seed-equations plant, any board but the freeze guard,
+MuJoCo or the seed-equations plant, any sensors and board,
 any faults, no observers) skip the per-sample loop: :func:`run_batch` sets the loop up,
 then runs each of them to its end in one compiled call on its own ``MjData``
 (:func:`quadrig_mj.sim.wholerun.run_compiled`), calling the same kernels, so both paths
@@ -60,7 +60,7 @@ from quadrig_mj.limits import MAX_LOOP_BYTES
 from quadrig_mj.plant.analytic import LumpedParams, seed_params
 from quadrig_mj.plant.model import Rig, load_nominal_params
 from quadrig_mj.plant.rotor import aero_rows, drive_rows
-from quadrig_mj.sim.faults import ANGLES, FaultPlan
+from quadrig_mj.sim.faults import ANGLES, FaultPlan, guard_event
 from quadrig_mj.sim import kernels
 from quadrig_mj.sim.hardware import Actuators, Sensors
 from quadrig_mj.sim.seedstep import seed_rk4, stack_params
@@ -576,9 +576,7 @@ class Loop:
         if (was == now).all():
             return
         for i, j in zip(*np.nonzero((was != now) & self.active[:, None])):
-            self.faults.events[i].append(
-                (t, f"{ANGLES[j]} freeze guard on: the board reports its prediction" if now[i, j]
-                 else f"{ANGLES[j]} freeze guard off: the board reports the reading"))
+            self.faults.events[i].append((t, guard_event(int(j), bool(now[i, j]))))
 
     def fail(self, rows: Sequence[int], status: str, message: str) -> None:
         """End the runs ``rows`` (indices) before command ``k`` is applied."""

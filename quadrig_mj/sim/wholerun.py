@@ -15,8 +15,8 @@ end the run or hold the frame, any reference) and the seed-equations plant (the 
 :class:`~quadrig_mj.sim.loop.SeedEngine`, stepped by :func:`seed_sample` with the seed
 model's own compiled RK4), the sensors and board of
 :mod:`quadrig_mj.sim.hardware` (encoder quantization, angle and rotor-speed noise, rate
-estimation, commanded-speed feedback, command levels, command delay) except the freeze
-guard, the faults of :mod:`quadrig_mj.sim.faults` (their table by sample is worked out
+estimation, commanded-speed feedback, command levels, command delay, the freeze guard:
+:func:`~quadrig_mj.sim.hardware.guard_row`), the faults of :mod:`quadrig_mj.sim.faults` (their table by sample is worked out
 ahead by the run's own :class:`~quadrig_mj.sim.faults.FaultPlan`), no observers, and
 controllers of a kind in :data:`KINDS`: the LQR and LQI of
 :class:`quadrig_controllers.lqr.LQRController` (kind :data:`LQR`), gain scheduling,
@@ -57,6 +57,7 @@ from quadrig_controllers.torque_step import step_columns, step_setup, torque_ste
 from quadrig_mj.plant.rotor import aero_ctrl_value, motor_ctrl_value
 from quadrig_mj.sim.seedstep import seed_rk4_row
 from quadrig_mj.sim import hardware, kernels, mjc
+from quadrig_mj.sim.faults import guard_event
 from quadrig_mj.sim.scenario import SEED_EQUATIONS, Scenario
 
 #: Controller kind: :class:`~quadrig_controllers.lqr.LQRController` (LQR, or LQI with
@@ -252,13 +253,19 @@ def sample_in(k: int, period_s: float, qpos: np.ndarray, qvel: np.ndarray, iq: n
               angle_noise: np.ndarray, has_angle_noise: bool, q: float, alpha: float,
               estimated: bool, rotor_noise: np.ndarray, has_rotor_noise: bool,
               commanded: bool, x: np.ndarray, om: np.ndarray, xs: np.ndarray,
-              oms: np.ndarray) -> int:
+              oms: np.ndarray, has_guard: bool, gp: np.ndarray, gc: np.ndarray,
+              g_lo: np.ndarray, g_hi: np.ndarray, g_w: np.ndarray, g_coast: np.ndarray,
+              g_same: np.ndarray, g_flags: np.ndarray, g_hist: np.ndarray) -> int:
     """The first half of sample ``k`` of one run, as :meth:`~quadrig_mj.sim.loop.Loop.observe`
     does it: the faults due (from the table's entry ``c`` on: thrust shares into ``scale``,
     frozen encoders into ``frozen``, frame torque into ``xfrc``), the true state into ``x``
     (6,), ``om`` (4,) (and, if ``record``, into row k of ``x_out``, ``om_out``), then what the
     sensors give (:func:`~quadrig_mj.sim.hardware.sense_row`; estimator state ``prev``,
-    ``rates`` updated) into ``xs``, ``oms``. Returns the next entry of the fault table."""
+    ``rates`` updated) into ``xs``, ``oms``; with ``has_guard``, through the board's freeze
+    guard (:func:`~quadrig_mj.sim.hardware.guard_row`: the controllers' model ``gp``, its
+    constants ``gc`` = motor lag factor, count and rate margins, rate lag, the stops
+    ``g_lo``, ``g_hi``, its state ``g_w``, ``g_coast``, ``g_same``, ``g_flags``; the flags
+    into row k of ``g_hist`` if ``record``). Returns the next entry of the fault table."""
     while c < fault_k.shape[0] and fault_k[c] == k:
         scale[:] = fault_scale[c]
         frozen[:] = fault_frozen[c]
@@ -281,8 +288,21 @@ def sample_in(k: int, period_s: float, qpos: np.ndarray, qvel: np.ndarray, iq: n
                            angle_noise[k + 1], has_angle_noise, q, alpha, estimated,
                            rotor_noise[k if has_rotor_noise else 0], has_rotor_noise,
                            commanded, period_s, xs, oms)
-        prev[:] = xs[:3]
-        rates[:] = xs[3:]
+        if has_guard:
+            r = xs[3:].copy()  # the rate estimates: the estimator's state after the guard
+            reported = np.empty(6)
+            hardware.guard_row(gp, gc[0], gc[1], gc[2], gc[3], g_lo, g_hi, True, period_s,
+                               k == 0, g_w, g_coast, g_same, g_flags, prev, xs[:3], r, sent,
+                               reported)
+            prev[:] = xs[:3]
+            rates[:] = r
+            xs[:] = reported
+            if record and k < g_hist.shape[0]:
+                for j in range(3):
+                    g_hist[k, j] = 1.0 if g_flags[j] else 0.0
+        else:
+            prev[:] = xs[:3]
+            rates[:] = xs[3:]
     return c
 
 
@@ -358,7 +378,10 @@ def run_one(m_addr: int, d_addr: int, time: np.ndarray, qpos: np.ndarray, qvel: 
             x_out: np.ndarray, om_out: np.ndarray, cmd_out: np.ndarray, sat_out: np.ndarray,
             info_out: np.ndarray, keep_full: bool, xs_out: np.ndarray, oms_out: np.ndarray,
             sent_out: np.ndarray, bad_w: np.ndarray, seed: bool, seed_p: np.ndarray,
-            iprop_q: np.ndarray, h: float) -> tuple[int, int, float]:
+            iprop_q: np.ndarray, h: float, has_guard: bool, gp: np.ndarray, gc: np.ndarray,
+            g_lo: np.ndarray, g_hi: np.ndarray, g_w: np.ndarray, g_coast: np.ndarray,
+            g_same: np.ndarray, g_flags: np.ndarray,
+            g_hist: np.ndarray) -> tuple[int, int, float]:
     """One run from sample 0 to its end on the ``MjData`` at ``d_addr`` (``qpos``, ``qvel``,
     ``ctrl``: its arrays; ``time`` (1,) its clock) -- with ``seed``, on the seed-equations
     plant's arrays instead (parameters ``seed_p``, physics step ``h``) -- in the per-sample
@@ -367,7 +390,8 @@ def run_one(m_addr: int, d_addr: int, time: np.ndarray, qpos: np.ndarray, qvel: 
     :func:`sample_out` (board, rotor law and physics, classification). Histories into
     ``x_out`` (N + 1, 6), ``om_out`` (N + 1, 4), ``cmd_out`` (N, 4), ``sat_out`` (N,),
     ``info_out`` (N, columns) and, with ``keep_full``, ``xs_out``, ``oms_out`` (what was
-    sensed), ``sent_out`` (what the motors got). Faults: from sample ``fault_k[c]`` on, the
+    sensed), ``sent_out`` (what the motors got), and the freeze guard's flags into
+    ``g_hist`` (N, 3) (``has_guard``: :func:`sample_in`). Faults: from sample ``fault_k[c]`` on, the
     thrust shares ``fault_scale[c]``, frozen encoders ``fault_frozen[c]`` and frame torque
     ``fault_torque[c]`` [N m] (into ``xfrc``, the data's ``xfrc_applied``, of body
     ``frame_body``), the table :class:`~quadrig_mj.sim.faults.FaultPlan` gives. Returns the
@@ -393,7 +417,8 @@ def run_one(m_addr: int, d_addr: int, time: np.ndarray, qpos: np.ndarray, qvel: 
                       fault_frozen, fault_torque, scale, frozen, xfrc, frame_body, True,
                       x_out, om_out, ideal_sensing, has_frozen, sent, prev, rates,
                       angle_noise, has_angle_noise, q, alpha, estimated, rotor_noise,
-                      has_rotor_noise, commanded, x, om, xs, oms)
+                      has_rotor_noise, commanded, x, om, xs, oms, has_guard, gp, gc, g_lo,
+                      g_hi, g_w, g_coast, g_same, g_flags, g_hist)
         if keep_full:
             xs_out[k] = xs
             oms_out[k] = oms
@@ -486,9 +511,10 @@ def covers(scenarios: Sequence[Scenario], controllers: Sequence[Any],
 
 
 def covers_scenario(sc: Scenario) -> bool:
-    """Whether the compiled kernels step this scenario's plant, sensors and board (the
-    MuJoCo plant or the seed's equations; no freeze guard)."""
-    return not sc.hardware.freeze_guard
+    """Whether the compiled kernels step this scenario's plant, sensors and board: the
+    MuJoCo plant or the seed's equations, every sensor and board model (the freeze guard
+    too), every fault."""
+    return True
 
 
 def end_run(loop: Any, i: int, code: int, n_done: int, n_sat: float,
@@ -525,9 +551,12 @@ def run_compiled(loop: Any, controllers: Sequence[Any], nthread: int = 1) -> Non
     # with a dropout the sensors always run (an ideal rate keeps its last value)
     ideal = bool(sens.ideal) and loop.faults.frozen is None
     z4, z6 = np.zeros((1, 4)), np.zeros((1, 6))
+    g_hist: list[np.ndarray | None] = [None] * loop.n
 
     def one(i: int) -> tuple[int, int, float, np.ndarray]:
         p = packs[id(controllers[i])]
+        guard = guard_args(sens, i, N)
+        g_hist[i] = guard[-1] if guard[0] else None
         if seed:
             m_addr = d_addr = 0
             time, qpos, qvel, ctrl = eng._time[i:i + 1], eng.qpos[i], eng.qvel[i], eng.ctrl[i]
@@ -560,7 +589,7 @@ def run_compiled(loop: Any, controllers: Sequence[Any], nthread: int = 1) -> Non
             loop.x[:, i], loop.omega[:, i],
             loop.omega_cmd[:, i], loop.saturated[:, i], info, full,
             loop.x_sensed[:, i] if full else z6, loop.omega_sensed[:, i] if full else z4,
-            loop.omega_out[:, i] if full else z4, bad, seed, sp, iprop_q, h)
+            loop.omega_out[:, i] if full else z4, bad, seed, sp, iprop_q, h, *guard)
         return code, n_done, n_sat, bad
 
     infos = [{} for _ in range(loop.n)]
@@ -577,4 +606,39 @@ def run_compiled(loop: Any, controllers: Sequence[Any], nthread: int = 1) -> Non
         ks, counts = table[i][0], table[i][4]
         kept = int(counts[ks <= seen][-1]) if (ks <= seen).any() else 0
         del loop.faults.events[i][kept:]
+        flags = g_hist[i]
+        if flags is not None:
+            guard_history(loop, i, flags[:seen + 1])
     loop.compiled_info = infos
+
+
+def guard_args(sens: Any, i: int, n_samples: int) -> tuple:
+    """The freeze-guard arguments of :func:`run_one` for run ``i`` of the loop's sensors
+    ``sens`` (:class:`~quadrig_mj.sim.hardware.Sensors`, at its reset state): ``(has_guard,
+    gp, gc, g_lo, g_hi, g_w, g_coast, g_same, g_flags, g_hist)``, placeholders for a run
+    without the guard; ``g_hist`` (``n_samples``, 3) receives the flags."""
+    if not (sens.any_guard and sens.guard[i]):
+        z = np.zeros(1)
+        return (False, z, np.zeros(4), np.zeros(3), np.zeros(3), np.zeros(4), np.zeros(6),
+                np.zeros(3, dtype=np.int64), np.zeros(3, dtype=np.bool_), np.zeros((1, 3)))
+    gc = np.array([sens._motor_a[i], sens._margin_counts[i], sens._margin_rate[i],
+                   sens._lag[i]], dtype=float)
+    w = sens._w_pred[i].copy() if sens._w_pred is not None else np.zeros(4)
+    return (True, sens._P[i].copy(), gc, sens._stops[0][i].copy(), sens._stops[1][i].copy(),
+            w, sens._coast[i].copy(), sens._same[i].copy(), sens.guarded[i].copy(),
+            np.zeros((n_samples, 3)))
+
+
+def guard_history(loop: Any, i: int, flags: np.ndarray) -> None:
+    """Run ``i``'s freeze-guard flags of the samples it observed (``flags`` (n, 3), 1 where
+    the board reported its prediction) into the loop, as the per-sample loop records them:
+    the ``board_freeze_guard`` history (``keep="full"``) and an event at each change, after
+    the fault events of its sample."""
+    if loop.guard_flags is not None:
+        loop.guard_flags[:len(flags), i] = flags
+    on = flags != 0
+    was = np.vstack([np.zeros((1, 3), dtype=bool), on[:-1]])
+    events = loop.faults.events[i]
+    for k, j in zip(*np.nonzero(was != on)):
+        events.append((k * loop.period_s, guard_event(int(j), bool(on[k, j]))))
+    events.sort(key=lambda e: e[0])  # stable: a sample's fault events stay first
