@@ -142,17 +142,15 @@ def test_gain_scheduling_same_on_both_paths(cfg):
 
 
 def test_what_it_does_not_cover_runs_per_sample():
-    real = REAL
-    c = _controller(real, {})
-    assert not wholerun.covers([real], [c], False)
+    c = _controller(BASE, {})
     assert not wholerun.covers([BASE], [c], True)  # observers need every sample
     fl = make("feedback-linearization", controllers_model(BASE))
     assert wholerun.covers([BASE], [fl], False)
     sub = type("SubFL", (type(fl),), {})(controllers_model(BASE))
     assert not wholerun.covers([BASE], [sub], False)  # a subclass may change the law
     with pytest.raises(QuadrigError, match="does not cover"):
-        simulate(real, c, compiled=True)
-    assert simulate(real, c).status == "ok"  # auto: the per-sample loop
+        simulate(BASE, sub, compiled=True)
+    assert simulate(BASE, sub).status == "ok"  # auto: the per-sample loop
 
 
 # ------------------------------------------------------------------ the torque controllers
@@ -261,3 +259,71 @@ def test_one_torque_controller_for_a_batch():
     c = make(name, controllers_model(BASE), cfg)
     a, b = (run_batch(SHORT, [c] * 3, compiled=k) for k in (True, False))
     _assert_runs_same(a, b, "shared")
+
+
+# ------------------------------------------------------------------ the seed-equations plant
+SEED = load_scenario("nominal_seed").scenario
+#: The seed's plant: regulation, the uncertain plant (its own perturbed parameters), the
+#: board with an encoder dropout (the plant models no rotor or torque faults), a stop.
+SEED_CASES = {
+    "nominal": (dataclasses.replace(SEED, duration_s=0.5, **LOOSE), "ok"),
+    "uncertain": (dataclasses.replace(load_scenario("uncertain_seed").scenario, duration_s=0.5,
+                                      **LOOSE), "ok"),
+    "board-dropout": (dataclasses.replace(SEED, duration_s=0.5, hardware=BOARD, faults=(
+        SensorDropout("phi", 0.1, 0.05),), **LOOSE), "ok"),
+    "limit-hit": (dataclasses.replace(SEED, duration_s=0.5, initial_angles_rad=(0.0, 0.0, 3.0),
+                                      initial_rates_rad_s=(0.0, 0.0, 6.0), **LOOSE),
+                  "limit-hit"),
+}
+
+
+@pytest.mark.parametrize("name", ["lqr", "gain-scheduled", "feedback-linearization",
+                                  "sliding-mode", "pid"])
+def test_seed_equations_plant_same_on_both_paths(name):
+    scs = [sc for sc, _ in SEED_CASES.values()]
+    cs = [make(name, controllers_model(sc)) for sc in scs]
+    assert wholerun.covers(scs, cs, False)
+    a, b = run_batch(scs, cs, compiled=True), run_batch(scs, cs, compiled=False)
+    for (case, (sc, status)), ra, rb in zip(SEED_CASES.items(), a, b):
+        if name == "gain-scheduled":  # info only (numpy sums the norm in another order)
+            np.testing.assert_allclose(ra.info.pop("gain_norm"), rb.info.pop("gain_norm"),
+                                       rtol=1e-15)
+        _assert_same(ra, rb, f"{name} {case}")
+        if name == "lqr":
+            assert rb.status == status, (case, rb.message)
+
+
+# ------------------------------------------------------------------ the board's freeze guard
+GUARDED = {
+    # realistic's board with its freeze guard: a still rig never trips it
+    "realistic": dataclasses.replace(REAL, duration_s=0.4),
+    # an encoder dropout while phi moves: the guard reports the prediction, then lets go
+    # (the guard trips at 0.203 s under LQR and PID, and lets go when phi counts again)
+    "dropout": dataclasses.replace(load_scenario("sensor_dropout").scenario, duration_s=0.6,
+                                   **LOOSE),
+    # a guarded run beside an unguarded one (the batch runs the guard for both)
+    "unguarded": dataclasses.replace(REAL, duration_s=0.4, hardware=BOARD),
+}
+
+
+@pytest.mark.parametrize("name", ["lqr", "feedback-linearization", "sliding-mode", "pid"])
+def test_freeze_guard_same_on_both_paths(name):
+    scs = list(GUARDED.values())
+    cs = [make(name, controllers_model(sc)) for sc in scs]
+    assert wholerun.covers(scs, cs, False)
+    for keep in ("full", "metrics"):
+        a = run_batch(scs, cs, compiled=True, keep=keep)
+        b = run_batch(scs, cs, compiled=False, keep=keep)
+        for case, ra, rb in zip(GUARDED, a, b):
+            _assert_same(ra, rb, f"{name} {case} {keep}")
+            assert ra.events == rb.events, (name, case)
+    full = run_batch(scs, cs, compiled=True)
+    assert not full[0].info["board_freeze_guard"].any()
+    assert "board_freeze_guard" not in full[2].info
+    if name in ("lqr", "pid"):
+        texts = [e[1] for e in full[1].events]
+        assert texts[:2] == ["phi encoder drops out",
+                             "phi freeze guard on: the board reports its prediction"], texts
+        assert texts[-2:] == ["phi encoder counts again",  # a sample's fault events first
+                              "phi freeze guard off: the board reports the reading"], texts
+        assert full[1].info["board_freeze_guard"][:, 0].any()

@@ -83,7 +83,8 @@ def reward_row(qpos: np.ndarray, iq: np.ndarray, r: np.ndarray) -> float:
 
 @numba.njit(cache=True, nogil=True)
 def vec_step(i0: int, i1: int, live: np.ndarray, actions: np.ndarray, a_hover: float,
-             a_lo: float, a_hi: float, m_addr: int, addrs: np.ndarray, t_off: int, nq: int,
+             a_lo: float, a_hi: float, m_addr: int, addrs: np.ndarray, seed: bool,
+             seed_p: np.ndarray, iprop_q: np.ndarray, h: float, nq: int,
              nv: int, nu: int, nbody: int, iq: np.ndarray, iv: np.ndarray, iprop: np.ndarray,
              imotor: np.ndarray, iaero: np.ndarray, substeps: int, period_s: float,
              n_steps: int, eps_t: float, lo: np.ndarray, hi: np.ndarray, hold: bool,
@@ -97,19 +98,24 @@ def vec_step(i0: int, i1: int, live: np.ndarray, actions: np.ndarray, a_hover: f
              cs: np.ndarray, n_sat: np.ndarray, prev: np.ndarray, rates: np.ndarray,
              sent: np.ndarray, sent_hist: np.ndarray, scale: np.ndarray, frozen: np.ndarray,
              x_out: np.ndarray, om_out: np.ndarray, cmd_out: np.ndarray,
-             sat_out: np.ndarray, obs: np.ndarray, reward: np.ndarray,
-             code: np.ndarray) -> None:
+             sat_out: np.ndarray, obs: np.ndarray, reward: np.ndarray, code: np.ndarray,
+             has_guard: bool, gp: np.ndarray, gc: np.ndarray, g_lo: np.ndarray,
+             g_hi: np.ndarray, g_w: np.ndarray, g_coast: np.ndarray, g_same: np.ndarray,
+             g_flags: np.ndarray) -> None:
     """One control period of the environments ``i0 <= i < i1`` with ``live[i]``: the
     normalized actions ``actions[i]`` (4,) applied at each one's sample ``ks[i]``, then its
     next observation into ``obs[i]``, reward into ``reward[i]`` and the
     :func:`~quadrig_mj.sim.kernels.classify_row` code into ``code[i]`` (``RUNNING`` while
     the episode goes on). ``addrs[i]``: environment i's ``MjData`` address and those of its
-    ``qpos``, ``qvel``, ``ctrl`` and ``xfrc_applied`` buffers. Per environment (leading
+    ``qpos``, ``qvel``, ``ctrl``, ``xfrc_applied`` buffers and its clock (with ``seed``: the
+    seed-equations plant's arrays of that layout, no ``MjData``; its parameters ``seed_p``,
+    the propellers' qpos ``iprop_q``, the physics step ``h``). Per environment (leading
     axis): its sample ``ks``, fault-table entry ``cs``, consecutive cut commands ``n_sat``,
     estimator state ``prev``, ``rates``, what its motors get ``sent`` (with the board's
     command history ``sent_hist``), thrust shares ``scale``, frozen encoders ``frozen``, its
-    noise, and its histories ``x_out``, ``om_out``, ``cmd_out``, ``sat_out`` (the run's
-    verdict is taken from them at the end). The other arguments are the task's, common to
+    noise, its histories ``x_out``, ``om_out``, ``cmd_out``, ``sat_out`` (the run's
+    verdict is taken from them at the end) and its freeze guard's state ``g_w``,
+    ``g_coast``, ``g_same``, ``g_flags`` (with ``has_guard``). The other arguments are the task's, common to
     every environment (:func:`~quadrig_mj.sim.wholerun.run_one` names them)."""
     x = np.empty(6)
     om = np.empty(4)
@@ -119,6 +125,7 @@ def vec_step(i0: int, i1: int, live: np.ndarray, actions: np.ndarray, a_hover: f
     applied = np.empty(4)
     bad = np.empty(4)
     no_sent = np.empty((1, 4))
+    no_hist = np.empty((0, 3))
     last = ref.shape[0] - 1
     for i in range(i0, i1):
         if not live[i]:
@@ -128,14 +135,15 @@ def vec_step(i0: int, i1: int, live: np.ndarray, actions: np.ndarray, a_hover: f
         qvel = mjc.f64_vector(addrs[i, 2], nv)
         ctrl = mjc.f64_vector(addrs[i, 3], nu)
         xfrc = mjc.f64_matrix(addrs[i, 4], nbody, 6)
+        time = mjc.f64_vector(addrs[i, 5], 1)
         k = ks[i]
         omega_of_action_row(actions[i], a_hover, a_lo, a_hi, w)
-        c, n_sat[i] = sample_out(k, w, False, m_addr, d_addr, t_off, qpos, qvel, ctrl, iq,
+        c, n_sat[i] = sample_out(k, w, False, m_addr, d_addr, time, qpos, qvel, ctrl, iq,
                                  iv, iprop, imotor, iaero, substeps, period_s, n_steps, eps_t,
                                  lo, hi, hold, sat_limit, ff, w_lo, w_hi, leveled, level_step,
                                  delay, sent_hist[i], omega0, sent[i], applied, scale[i],
                                  n_sat[i], cmd_out[i], sat_out[i], False, no_sent, x_out[i],
-                                 om_out[i], bad)
+                                 om_out[i], bad, seed, seed_p, iprop_q, h)
         k += 1
         ks[i] = k
         cs[i] = sample_in(k, period_s, qpos, qvel, iq, iv, iprop, cs[i], fault_k, fault_scale,
@@ -143,7 +151,8 @@ def vec_step(i0: int, i1: int, live: np.ndarray, actions: np.ndarray, a_hover: f
                           c == kernels.RUNNING, x_out[i], om_out[i], ideal, has_frozen,
                           sent[i], prev[i], rates[i], angle_noise[i], has_angle_noise, q,
                           alpha, estimated, rotor_noise[i], has_rotor_noise, commanded, x, om,
-                          xs, oms)
+                          xs, oms, has_guard, gp, gc, g_lo, g_hi, g_w[i], g_coast[i],
+                          g_same[i], g_flags[i], no_hist)
         r = ref[min(k, last)]
         observation_row(xs, oms, r, obs_lo, obs_hi, obs[i])
         reward[i] = reward_row(qpos, iq, r)
