@@ -336,6 +336,8 @@ def make_segments(log: Log, rig: VoltageRig, horizon_s: float, lead_s: float = 0
     if not starts:
         raise QuadrigError(f"{log.source}: no segment of {n * T:g} s fits in the span "
                            f"{log.t[0]:g} to {log.t[-1]:g} s"
+                           + (f" after the {lead * T:g} s its start state is estimated from"
+                              if lead else "")
                            + (f" away from the stops ({skipped} touch them)" if skipped
                               else ""))
     start = np.array(starts)
