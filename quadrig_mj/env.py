@@ -97,7 +97,8 @@ def _split(obs: np.ndarray) -> OrderedDict:
 def make_env(scenario: str | os.PathLike[str] = "nominal", *, seed: int | None = 0,
              hardware: HardwareConfig | None = None, control_timestep_s: float = 0.01,
              time_limit_s: float = 5.0, max_initial_angle_rad: float = 0.5,
-             baseline: str | None = None, gains: Gains = None) -> RigEnv:
+             baseline: str | None = None, gains: Gains = None,
+             rig: str | os.PathLike[str] | None = None) -> RigEnv:
     """The rig as a dm_env environment (see the module docstring).
 
     Parameters
@@ -124,8 +125,10 @@ def make_env(scenario: str | os.PathLike[str] = "nominal", *, seed: int | None =
     gains:
         The baseline's gain set: None (``robust``), ``"paper"``, ``"defaults"`` or a gains
         file's path (``env.task.baseline_gains`` says which gains it got).
+    rig:
+        ``"seed"`` or a rotor-speed rig folder (None: the scenario's; docs/rigs.md).
     """
     task = make_task(scenario, hardware=hardware, control_timestep_s=control_timestep_s,
                      time_limit_s=time_limit_s, max_initial_angle_rad=max_initial_angle_rad,
-                     baseline=baseline, gains=gains)
+                     baseline=baseline, gains=gains, rig=rig)
     return RigEnv(task, seed)

@@ -72,7 +72,7 @@ import numpy as np
 
 from quadrig_controllers.base import accepts_ref, as_batch
 from quadrig_mj.errors import QuadrigError
-from quadrig_mj.plant.model import ANGLE_JOINTS, Rig
+from quadrig_mj.plant.model import ANGLE_JOINTS, ROTOR_SPEED, Rig
 from quadrig_mj.sim.envstep import (all_finite, observation_row, omega_of_action_row,
                                      reward_row)
 from quadrig_mj.sim.hardware import HardwareConfig
@@ -255,7 +255,8 @@ class RigTask:
 def make_task(scenario: str | os.PathLike[str] = "nominal", *,
               hardware: HardwareConfig | None = None, control_timestep_s: float = 0.01,
               time_limit_s: float = 5.0, max_initial_angle_rad: float = 0.5,
-              baseline: str | None = None, gains: Gains = None) -> RigTask:
+              baseline: str | None = None, gains: Gains = None,
+              rig: str | os.PathLike[str] | None = None) -> RigTask:
     """The task on a scenario (built-in name such as ``nominal`` or ``realistic``, or a
     TOML path) whose plant (model, perturbation, motor lag, physics step), ``[hardware]``
     and faults it uses (its initial state and duration are not). ``hardware`` overrides
@@ -263,13 +264,18 @@ def make_task(scenario: str | os.PathLike[str] = "nominal", *,
     multiple of the physics step; ``time_limit_s``: episode length [s]. ``baseline``: a
     controller name whose action the task computes every step (module docstring), built
     with the gain set ``gains`` (None: ``robust``; ``paper``, ``defaults`` or a gains
-    file's path), which is checked even without a baseline."""
+    file's path), which is checked even without a baseline. ``rig``: ``"seed"`` or a
+    rotor-speed rig folder (docs/rigs.md; None: the scenario's); the actions are rotor
+    speeds, so a voltage rig is refused (one line)."""
     for name, v in (("control_timestep_s", control_timestep_s), ("time_limit_s", time_limit_s)):
         if isinstance(v, bool) or not (isinstance(v, (int, float)) and math.isfinite(v)
                                        and v > 0):
             raise QuadrigError(f"{name} = {v!r} must be a finite number > 0")
     gset = gain_set(gains)  # a bad name or file: one line, baseline or not
-    spec = load_scenario(scenario)
+    spec = load_scenario(scenario).with_rig(rig)
+    if spec.scenario.input_kind != ROTOR_SPEED:
+        raise QuadrigError(f"rig {spec.scenario.rig_name}: the environments' actions are rotor "
+                           f"speeds; a {spec.scenario.input_kind} rig is not supported yet")
     sc = spec.scenario
     if hardware is not None:
         sc = dataclasses.replace(sc, hardware=hardware)

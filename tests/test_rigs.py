@@ -317,3 +317,15 @@ def test_export_names_a_voltage_rigs_columns(tmp_path: Path) -> None:
     v = quadrig(tmp_path, "render", "h.mcap", "-o", "h.mp4")  # the scene is the seed's
     assert v.returncode == 2 and "a recording of a voltage rig (hover) is not rendered" in \
         v.stderr and len(v.stderr.strip().splitlines()) == 1
+
+
+def test_the_environments_take_the_rig(tmp_path: Path) -> None:
+    from quadrig_mj.env import make_env
+    from quadrig_mj.gym_env import RigGymEnv
+
+    a, b = make_env(time_limit_s=0.1), make_env(time_limit_s=0.1, rig="seed")
+    assert a.task.scenario == b.task.scenario
+    assert RigGymEnv(time_limit_s=0.1, rig="seed").task.scenario == a.task.scenario
+    with pytest.raises(QuadrigError, match="rig hover: the environments' actions are rotor "
+                       "speeds; a voltage rig is not supported yet"):
+        make_env(rig="hover")
