@@ -107,15 +107,11 @@ def all_names() -> tuple[str, ...]:
 
 def names_for(kind: str = ROTOR_SPEED_KIND) -> tuple[str, ...]:
     """The registered names that run on a rig of input kind ``kind`` (``"all"`` of
-    ``quadrig sweep``): the built-ins written for it, then (on rotor-speed rigs, which
-    plug-ins are written for) the entry points."""
+    ``quadrig sweep``): on a rotor-speed rig :func:`names`; on a voltage rig every
+    built-in (the seed's run there through :mod:`quadrig_controllers.on_voltage`)."""
     if kind == ROTOR_SPEED_KIND:
         return names()
-    return tuple(n for n in BUILTIN if _kind_of(n) == kind)
-
-
-def _kind_of(name: str) -> str:
-    return VOLTAGE_KIND if name in VOLTAGE_NAMES else ROTOR_SPEED_KIND
+    return tuple(BUILTIN)
 
 
 def is_spec(name: str) -> bool:

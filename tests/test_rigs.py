@@ -77,7 +77,8 @@ def test_a_voltage_controller_refuses_a_rotor_speed_rig() -> None:
     with pytest.raises(QuadrigError, match="courseware-lqr is written for voltage rigs"):
         api.run(api.load_scenario("nominal", duration_s=0.1), "courseware-lqr")
     assert "courseware-lqr" not in qc.names() and "courseware-lqr" in qc.all_names()
-    assert qc.names_for(VOLTAGE) == ("courseware-lqr",)
+    assert qc.names_for(VOLTAGE) == qc.NAMES + ("courseware-lqr",)
+    assert qc.names_for(ROTOR_SPEED) == qc.names()
 
 
 def test_a_voltage_rig_refuses_what_it_cannot_model() -> None:
@@ -202,19 +203,19 @@ def test_a_toy_rig_from_a_folder_runs_and_sweeps(tmp_path: Path) -> None:
     rig = load_rig_folder(folder)
     assert rig.params.arm_m == pytest.approx(0.25, rel=1e-12)
     assert rig.params.moving_mass_kg == pytest.approx(2.0, rel=1e-8)
-    r = quadrig(tmp_path, "run", "--rig", str(folder), "--controller", "courseware-lqr",
+    r = quadrig(tmp_path, "run", "--rig", "toy", "--controller", "courseware-lqr",  # relative
                 "--scenario", "nominal", "--duration", "6", "--no-record", "--json")
     assert r.returncode == 0, r.stderr
     obj = json.loads(r.stdout)
     assert obj["rig"] == "toy" and obj["status"] == "ok" and obj["max_final_error_rad"] < 1e-3
     # the toy's own gain set (copied with the folder) is the one in force
     assert str(folder / "gains" / "robust.toml") in obj["gains_used"]
-    s = quadrig(tmp_path, "sweep", "--rig", str(folder), "--controllers", "all",
+    s = quadrig(tmp_path, "sweep", "--rig", str(folder), "--controllers", "lqr,courseware-lqr",
                 "--scenario", "nominal", "--n", "2", "--duration", "3", "--workers", "1",
                 "--out-dir", "sw")
     assert s.returncode == 0, s.stderr
     rows = (tmp_path / "sw" / "runs.csv").read_text().splitlines()
-    assert len(rows) == 3 and all("courseware-lqr" in row for row in rows[1:])
+    assert len(rows) == 5 and sum("courseware-lqr" in row for row in rows[1:]) == 2
     # the API's sweep: Kf and Kt drawn (b, d), no inertia factors on a voltage rig
     table = api.sweep("courseware-lqr", n=2, scenario=api.load_scenario("nominal",
                       duration_s=1.0), rig=folder, workers=1)

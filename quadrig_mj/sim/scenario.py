@@ -360,16 +360,17 @@ def operating_input(model: LumpedParams | VoltageRigParams) -> float:
 
 def rig_fields(name_or_path: str | os.PathLike[str]) -> dict[str, Any]:
     """The :class:`Scenario` fields that select a rig (``seed``, ``hover``, a folder or its
-    ``rig.toml``): ``rig`` (the folder, None for the default rig) and ``model_path`` (a
-    rotor-speed rig's MJCF; None for the default model). One line naming a bad value."""
+    ``rig.toml``): ``rig`` (the folder, absolute; None for the default rig) and
+    ``model_path`` (a rotor-speed rig's MJCF; None for the default model). One line naming
+    a bad value."""
     desc = read_description(name_or_path)
     if desc.kind == ROTOR_SPEED:
         check_rotor_speed(desc)
         default = desc.folder.resolve() == read_description(default_rig()).folder.resolve()
         same = Path(desc.mjcf).resolve() == Path(DEFAULT_MODEL).resolve()
-        return {"rig": None if default else str(desc.folder),
-                "model_path": None if same else str(desc.mjcf)}
-    return {"rig": str(desc.folder), "model_path": None}
+        return {"rig": None if default else str(desc.folder.resolve()),
+                "model_path": None if same else str(desc.mjcf.resolve())}
+    return {"rig": str(desc.folder.resolve()), "model_path": None}
 
 
 def _mtimes(folder: str) -> tuple[float, ...]:
