@@ -475,8 +475,8 @@ class VoltageRig:
             frictionloss=_floats(m.dof_frictionloss[self.dof]), ranges=tuple(ranges),
             counts_per_rev=tuple(e.counts_per_rev for e in enc),
             encoder_sign=tuple(e.sign for e in enc),
-            timestep_s=float(m.opt.timestep), motor_lag_s=float(lag_s),
-            collective_v=desc.collective_v, axes=tuple(_floats(e) for e in axis))
+            timestep_s=float(m.opt.timestep), collective_v=desc.collective_v,
+            axes=tuple(_floats(e) for e in axis), motor_lag_s=float(lag_s))
 
 
 def _floats(v: Any) -> tuple[float, ...]:
