@@ -316,8 +316,12 @@ def test_export_names_a_voltage_rigs_columns(tmp_path: Path) -> None:
     assert st[0].split(",")[:4] == ["t_s", "yaw_rad", "pitch_rad", "roll_rad"]
     assert float(st[300].split(",")[10]) == 2.0  # v_front: the 2 V bias at rest
     v = quadrig(tmp_path, "render", "h.mcap", "-o", "h.mp4")  # the scene is the seed's
-    assert v.returncode == 2 and "a recording of a voltage rig (hover) is not rendered" in \
+    assert v.returncode == 2 and "a video of a voltage rig (hover) is not rendered" in \
         v.stderr and len(v.stderr.strip().splitlines()) == 1
+    w = quadrig(tmp_path, "run", "--rig", "hover", "--controller", "courseware-lqr",
+                "--scenario", "hover_square", "--no-record", "--video", "v.mp4")
+    assert w.returncode == 2 and w.stderr.startswith("quadrig: --video: a video of a voltage")
+    assert not (tmp_path / "v.mp4").exists() and "status" not in w.stdout  # refused first
 
 
 def test_the_environments_take_the_rig(tmp_path: Path) -> None:

@@ -120,6 +120,9 @@ def run(args: argparse.Namespace) -> int:
     if ref_note:  # the recording's run metadata keeps it (the result's has the others)
         meta["reference_warning"] = ref_note
     used = meta["gains_used"]
+    if getattr(args, "video", None):  # before the run, not after it
+        from quadrig_mj.recording.render import check_renderable
+        check_renderable(spec.scenario.input_kind, spec.scenario.rig_name, "--video: ")
     from quadrig_mj.cli.live import live_observers
     from quadrig_mj.cli.recording import RunRecording, metrics_for
     with RunRecording(args, spec.name, name, metrics_for(spec), metadata=meta) as rr, \

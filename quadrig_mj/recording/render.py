@@ -315,12 +315,17 @@ def overlay_text(t_s: float, x: np.ndarray) -> tuple[str, str]:
             f"{t_s:7.3f} s\n{deg[0]:+7.2f} deg\n{deg[1]:+7.2f} deg\n{deg[2]:+7.2f} deg")
 
 
+def check_renderable(input_kind: str, rig: str, where: str = "") -> None:
+    """Videos show rotor-speed rigs only: the scene (``models/scene.xml``) and its cameras
+    frame the seed's rig. One line naming the rig otherwise."""
+    if input_kind != "rotor-speed":
+        raise QuadrigError(f"{where}a video of a {input_kind} rig ({rig}) is not rendered yet: "
+                           "the scene and its cameras are the seed's rig's (docs/rigs.md)")
+
+
 def iter_frames(rec: Recording, opts: VideoOptions) -> Iterator[np.ndarray]:
     """Rendered frames of ``rec``, one at a time (the same buffer is reused)."""
-    if rec.input_kind != "rotor-speed":  # the scene (models/scene.xml) frames the seed's rig
-        raise QuadrigError(f"{rec.path}: a recording of a {rec.input_kind} rig "
-                           f"({rec.run.get('rig', '?')}) is not rendered yet: the scene and its "
-                           "cameras are the seed's rig's (docs/rigs.md)")
+    check_renderable(rec.input_kind, str(rec.run.get("rig", "?")), f"{rec.path}: ")
     if opts.attached_model and not rec.mjcf:
         raise QuadrigError(f"{rec.path} has no MJCF attachment (--attached-model)")
     model = build_scene(rec.mjcf if opts.attached_model else None, opts.width, opts.height)
