@@ -499,9 +499,9 @@ class Prediction:
         return float(np.sqrt(np.mean(self.error_rad ** 2)))
 
     def line(self) -> str:
-        per = ", ".join(f"{a} {math.degrees(v):.4f}" for a, v in zip(self.angles, self.rms_rad))
+        per = ", ".join(f"{a} {math.degrees(v):.4g}" for a, v in zip(self.angles, self.rms_rad))
         return (f"RMS angle error after {self.horizon_s:g} s over {self.segments} segments "
-                f"(t = {self.t0:g} to {self.t1:g} s): {math.degrees(self.rms_all_rad):.4f} deg "
+                f"(t = {self.t0:g} to {self.t1:g} s): {math.degrees(self.rms_all_rad):.4g} deg "
                 f"({per} deg)")
 
 

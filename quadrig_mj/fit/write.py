@@ -149,14 +149,14 @@ def report_markdown(res: FitResult, rig_text: str, log_text: str, command: str) 
         "|---|---|---|---|---|"]
     for label, (a, b) in res.predictions.items():
         md.append(f"| {label} (t = {a.t0:g} to {a.t1:g} s) | {a.horizon_s:g} s | "
-                  f"{a.segments} | {math.degrees(a.rms_all_rad):.4f} | "
-                  f"{math.degrees(b.rms_all_rad):.4f} |")
+                  f"{a.segments} | {math.degrees(a.rms_all_rad):.4g} | "
+                  f"{math.degrees(b.rms_all_rad):.4g} |")
     md += ["", f"The figures' segments ({segs.horizon_s:g} s, each predicted from its start "
            f"state estimated from the 0.1 s before it, as `--check` does), RMS error over all "
-           f"their samples: {math.degrees(res.residual_rms_before_rad):.4f} deg unfitted, "
-           f"{math.degrees(res.residual_rms_after_rad):.4f} deg fitted. The fit's own "
+           f"their samples: {math.degrees(res.residual_rms_before_rad):.4g} deg unfitted, "
+           f"{math.degrees(res.residual_rms_after_rad):.4g} deg fitted. The fit's own "
            f"residual (initial-state error projected out): "
-           f"{math.degrees(res.projected_rms_rad):.4f} deg RMS.",
+           f"{math.degrees(res.projected_rms_rad):.4g} deg RMS.",
            "", "![angles](fit_angles.png)", "", "![residuals](fit_residuals.png)", "",
            "## The fitted rig, read back by the loader", "",
            "| quantity | unfitted | fitted |", "|---|---|---|",
