@@ -24,7 +24,7 @@ import numba
 import numpy as np
 
 from quadrig_mj.sim import kernels, mjc
-from quadrig_mj.sim.wholerun import sample_in, sample_out
+from quadrig_mj.sim.wholerun import sample_in, sample_out, sample_scratch
 
 
 @numba.njit(cache=True)
@@ -117,12 +117,7 @@ def vec_step(i0: int, i1: int, live: np.ndarray, actions: np.ndarray, a_hover: f
     verdict is taken from them at the end) and its freeze guard's state ``g_w``,
     ``g_coast``, ``g_same``, ``g_flags`` (with ``has_guard``). The other arguments are the task's, common to
     every environment (:func:`~quadrig_mj.sim.wholerun.run_one` names them)."""
-    x = np.empty(6)
-    om = np.empty(4)
-    xs = np.empty(6)
-    oms = np.empty(4)
-    w = np.empty(4)
-    applied = np.empty(4)
+    x, om, xs, oms, w, applied = sample_scratch()
     bad = np.empty(4)
     no_sent = np.empty((1, 4))
     no_hist = np.empty((0, 3))

@@ -218,6 +218,15 @@ def physics_sample(m_addr: int, d_addr: int, qvel: np.ndarray, ctrl: np.ndarray,
 
 
 @numba.njit(cache=True, nogil=True)
+def sample_scratch() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray,
+                              np.ndarray]:
+    """Work arrays of :func:`sample_in` and :func:`sample_out`: the true state (6,) and
+    rotor speeds (4,), what was sensed (6,), (4,), the command (4,) and the command after
+    the board (4,)."""
+    return np.empty(6), np.empty(4), np.empty(6), np.empty(4), np.empty(4), np.empty(4)
+
+
+@numba.njit(cache=True, nogil=True)
 def seed_sample(p: np.ndarray, qpos: np.ndarray, qvel: np.ndarray, iq: np.ndarray,
                 iv: np.ndarray, iprop: np.ndarray, iprop_q: np.ndarray, omega: np.ndarray,
                 h: float, substeps: int, time: np.ndarray) -> None:
@@ -398,14 +407,9 @@ def run_one(m_addr: int, d_addr: int, time: np.ndarray, qpos: np.ndarray, qvel: 
     :func:`~quadrig_mj.sim.kernels.classify_row` code that ended the run, the control steps
     run and the consecutive cut commands at the end (a bad command is copied into
     ``bad_w``)."""
-    x = np.empty(6)
-    om = np.empty(4)
-    xs = np.empty(6)
-    oms = np.empty(4)
+    x, om, xs, oms, w, applied = sample_scratch()
     e = np.empty(6)
     r = np.zeros(6)
-    w = np.empty(4)
-    applied = np.empty(4)
     sent = omega0.copy()
     frozen = np.zeros(3, dtype=np.bool_)
     scale = np.ones(4)
