@@ -225,6 +225,23 @@ def test_a_toy_rig_from_a_folder_runs_and_sweeps(tmp_path: Path) -> None:
     assert after == before  # no package file touched
 
 
+def test_a_rigs_own_scenario_runs_on_a_variant_of_that_rig(tmp_path: Path) -> None:
+    """hover_square names the rig hover; a folder with the same name, kind and state order
+    (what `quadrig fit` writes) takes it through --rig, a rig of another name does not."""
+    variant = tmp_path / "fitted"
+    shutil.copytree(REPO / "models" / "hover", variant)
+    xml = variant / "hover.xml"
+    xml.write_text(xml.read_text().replace("0.19685", "0.2"))
+    spec = api.load_scenario("hover_square", duration_s=2.5)  # pitch steps at 2 s
+    out = api.run(spec, "courseware-lqr", rig=variant)
+    assert out.result.scenario.rig == str(variant.resolve())
+    assert out.result.scenario.rig_name == "hover"
+    base = api.run(spec, "courseware-lqr")
+    assert not np.array_equal(out.x, base.x)  # the variant's arm, not the Hover's
+    with pytest.raises(QuadrigError, match=r"written for rig hover, not --rig .*toy.*'toy'"):
+        spec.with_rig(_toy(tmp_path))
+
+
 # ------------------------------------------------------------------------ the seed's controllers
 
 #: The seed's controllers that track hover_square on the Hover with their default gains

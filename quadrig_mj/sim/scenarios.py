@@ -63,6 +63,7 @@ from quadrig_mj.outputs import open_regular
 from quadrig_mj.limits import MAX_EXTENDS_DEPTH, MAX_SCENARIO_BYTES, MAX_TOML_DEPTH, check_horizon
 from quadrig_mj.sim.faults import REALISM_KEYS, from_table, realism_from_tables
 from quadrig_mj.plant.model import Perturbation
+from quadrig_mj.plant.rigdesc import read_description
 from quadrig_mj.sim.reference import Reference, parse_reference
 from quadrig_mj.resources import SCENARIOS, package_dir
 from quadrig_mj.sim.scenario import MUJOCO, Scenario, controllers_model, rig_fields  # noqa: F401
@@ -131,17 +132,22 @@ class ScenarioSpec:
 
     def with_rig(self, rig: str | os.PathLike[str] | None) -> "ScenarioSpec":
         """A copy on the rig ``rig`` (``seed``, ``hover``, a folder or its ``rig.toml``;
-        None: unchanged), checked again. A scenario file that names a rig runs on that rig
-        only (its angles and reference are written in that rig's state order)."""
+        None: unchanged), checked again. A scenario file that names a rig runs on that rig,
+        or on a variant of it: a folder whose description has the same name, input kind and
+        state order (a folder ``quadrig fit`` wrote from it keeps them), since its angles
+        and reference are written in that rig's state order."""
         if rig is None:
             return self
         fields = rig_fields(rig)
         if self.file_rig is not None:
-            mine = rig_fields(self.file_rig)
-            if mine != fields:
+            if rig_fields(self.file_rig) == fields:
+                return self
+            mine, theirs = read_description(self.file_rig), read_description(rig)
+            if (mine.name, mine.kind, mine.state) != (theirs.name, theirs.kind, theirs.state):
                 raise QuadrigError(f"scenario {self.name} is written for rig "
-                                   f"{self.scenario.rig_name}, not --rig {os.fspath(rig)}")
-            return self
+                                   f"{self.scenario.rig_name}, not --rig {os.fspath(rig)} "
+                                   f"(rig {theirs.name!r}, a {theirs.kind} rig with the angles "
+                                   f"{', '.join(theirs.state)})")
         sc = dataclasses.replace(self.scenario, **fields)
         check_timing(sc)
         sc.check_initial_angles(sc.build_rig() if sc.input_kind == "voltage" else _Ranges(sc))
