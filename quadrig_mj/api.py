@@ -75,8 +75,12 @@ class RunOutput:
 
     @property
     def warnings(self) -> list[str]:
-        """Every warning of the run: :attr:`notes`, then the metrics' (``Metrics.warnings``)."""
-        return list(self.notes) + list(self.metrics.warnings)
+        """Every warning of the run: :attr:`notes`, then the metrics'
+        (:func:`~quadrig_mj.sim.metrics.status_warnings`, naming the rig's input limits)."""
+        from quadrig_mj.sim.metrics import status_warnings
+
+        return list(self.notes) + status_warnings(
+            self.metrics, input_kind=self.result.input_kind)
 
     @property
     def status(self) -> str:

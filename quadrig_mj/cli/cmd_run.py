@@ -85,7 +85,7 @@ def not_passed(status: str, message: str) -> int:
 
 def run(args: argparse.Namespace) -> int:
     from quadrig_mj import api
-    from quadrig_mj.sim.metrics import UNITS
+    from quadrig_mj.sim.metrics import labels_for, units_for
 
     from quadrig_mj.limits import check_duration
 
@@ -133,6 +133,8 @@ def run(args: argparse.Namespace) -> int:
     m = out.metrics
     sc = spec.scenario
     recovered = out.result.recovered if sc.faults else None
+    units = units_for(out.result.input_unit)  # the rig's input unit (docs/rigs.md)
+    labels = labels_for(out.result.input_kind)
     if args.json:
         obj = {"controller": name, "scenario": sc.name,
                **({"rig": sc.rig_name, "input_kind": sc.input_kind} if sc.rig else {}),
@@ -141,7 +143,7 @@ def run(args: argparse.Namespace) -> int:
                **meta, "params": config, **m.json_dict(),
                "message": out.result.message, "recovered": recovered,
                "warnings": out.warnings,
-               "units": UNITS,
+               "units": units,
                "recording": str(rr.path) if rr.keep and rr.path else None,
                "video": str(rr.video) if rr.video else None}
         print(json.dumps(obj, allow_nan=False))
@@ -167,7 +169,7 @@ def run(args: argparse.Namespace) -> int:
     for k, v in m.as_dict().items():
         if k == "status":
             continue
-        print(f"  {k:<24} {v:>14.6g} {UNITS[k]}")
+        print(f"  {labels[k]:<24} {v:>14.6g} {units[k]}")
     for note in notes:
         print(note)
     return not_passed(m.status, out.result.message)

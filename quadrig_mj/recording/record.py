@@ -485,6 +485,7 @@ class Instrument:
         self._tf_every = max(1, int(round(1.0 / (self.tf_rate_hz * self._dt))))
         self._qpos = np.full((run.n_steps + 1, m.nq), np.nan)
         self._voltage = rig.input_kind == VOLTAGE
+        self._input_kind = rig.input_kind
         if self._voltage:
             self._state_layout, self._cmd_layout = voltage_layouts(tuple(rig.angle_names),
                                                                    tuple(rig.input_names))
@@ -760,7 +761,7 @@ class Recorder(Instrument):
         duration = float(n * self._dt)
         from quadrig_mj.sim.metrics import warnings_from
 
-        warnings = warnings_from(status, metrics)
+        warnings = warnings_from(status, metrics, input_kind=self._input_kind)
         res = {"status": status, "message": message, "n_steps": int(n),
                "duration_s": duration, "metrics": _jsonable(dict(metrics)),
                "warnings": warnings}

@@ -71,6 +71,42 @@ UNITS = {
 }
 
 
+#: The metrics measured in the rig's input (the command), whose unit follows the input's.
+_IN_INPUT_UNIT = ("peak_rotor_speed_rad_s",)
+#: The metrics that integrate the input over time [input unit times s].
+_INPUT_INTEGRALS = ("effort", "effort_about_hover")
+
+
+def units_for(input_unit: str = "rad/s") -> dict[str, str]:
+    """:data:`UNITS` on a rig whose input (``Result.input_unit``) is in ``input_unit``: the
+    peak in that unit, the efforts in it times seconds (``rad/s`` s = ``rad``, ``V`` s).
+    On a rotor-speed rig this is :data:`UNITS` itself (equal, in the same key order)."""
+    integral = input_unit[:-2] if input_unit.endswith("/s") else f"{input_unit} s"
+    return {k: (input_unit if k in _IN_INPUT_UNIT else integral if k in _INPUT_INTEGRALS
+                else u) for k, u in UNITS.items()}
+
+
+def labels_for(input_kind: str = "rotor-speed") -> dict[str, str]:
+    """The printed name of each metric (key of :data:`UNITS`) on a rig of ``input_kind``
+    (``Result.input_kind``): the key itself, except that the peak input of a rig whose input
+    is not a rotor speed is ``peak_<kind>`` (``peak_voltage``). ``--json`` keys stay the
+    field names on every rig; only ``units`` follows the rig (:func:`units_for`)."""
+    from quadrig_mj.plant.params import ROTOR_SPEED
+
+    if input_kind == ROTOR_SPEED:
+        return {k: k for k in UNITS}
+    return {k: (f"peak_{input_kind.replace('-', '_')}" if k in _IN_INPUT_UNIT else k)
+            for k in UNITS}
+
+
+def limits_name(input_kind: str = "rotor-speed") -> str:
+    """What the warnings call the input's limits: ``rotor limits`` on a rotor-speed rig,
+    else ``<kind> limits`` (``voltage limits``)."""
+    from quadrig_mj.plant.params import ROTOR_SPEED
+
+    return "rotor limits" if input_kind == ROTOR_SPEED else f"{input_kind} limits"
+
+
 @dataclass(frozen=True)
 class Metrics:
     """Metrics of one run; see the module docstring for definitions and units."""
@@ -102,15 +138,17 @@ class Metrics:
         return status_warnings(self)
 
 
-def status_warnings(m: Metrics, share: float = SATURATED_SHARE_WARN) -> list[str]:
+def status_warnings(m: Metrics, share: float = SATURATED_SHARE_WARN,
+                    input_kind: str = "rotor-speed") -> list[str]:
     """Warnings a status alone would hide: one line if the run reached its horizon (``ok``
     or ``not-regulated``) with more than ``share`` of its control samples saturated; else
-    none."""
-    return warnings_from(m.status, m.as_dict(), share)
+    none. ``input_kind`` (the rig's) names the limits (:func:`limits_name`)."""
+    return warnings_from(m.status, m.as_dict(), share, input_kind)
 
 
 def warnings_from(status: str, metrics: Mapping[str, Any],
-                  share: float = SATURATED_SHARE_WARN) -> list[str]:
+                  share: float = SATURATED_SHARE_WARN,
+                  input_kind: str = "rotor-speed") -> list[str]:
     """:func:`status_warnings` from a status and a metrics mapping (e.g. a recording's
     ``quadrig.result`` numbers); a mapping without ``saturated_share`` gives none."""
     s = metrics.get("saturated_share")
@@ -120,7 +158,7 @@ def warnings_from(status: str, metrics: Mapping[str, Any],
     of = (f" ({sat:.3g} s of {horizon:.3g} s)"
           if isinstance(sat, (int, float)) and isinstance(horizon, (int, float)) else "")
     return [f"saturated {s:.0%} of the run{of}, more than {share:.0%}: status {status}, but "
-            "the rotor limits, not the control law, shaped this run"]
+            f"the {limits_name(input_kind)}, not the control law, shaped this run"]
 
 
 def itse(t: np.ndarray, e: np.ndarray) -> float:
