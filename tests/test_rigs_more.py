@@ -59,3 +59,35 @@ def test_a_voltage_rigs_metrics_are_printed_in_volts(tmp_path: Path) -> None:
     out = api.run(api.load_scenario("hover_square", duration_s=4.0), "courseware-lqr")
     assert out.warnings == obj["warnings"]
     assert np.isclose(obj["effort"], out.metrics.effort, rtol=1e-15)
+
+
+# ------------------------------------------------- 2. tuned gain files name their rig
+
+def test_a_tuned_file_records_its_rig_and_refuses_another(tmp_path: Path) -> None:
+    from quadrig_mj.errors import QuadrigError
+    from quadrig_mj.sim.gains import PAPER_PATH, read_rigs, read_tuned_raw
+
+    r = quadrig(tmp_path, "tune", "lqr", "--rig", "hover", "--scenario", "hover_square",
+                "--max-evaluations", "2", "--grid-points", "1", "--quiet",
+                "--no-regulation-checks", "--workers", "1", "--out", "t.toml")
+    assert r.returncode == 0, r.stderr
+    f = tmp_path / "t.toml"
+    assert read_tuned_raw(f)["lqr"]["rig"] == "hover" and read_rigs(f) == {"lqr": "hover"}
+    assert read_rigs(PAPER_PATH) == {}  # the seed's entries are as they were: no rig key
+    hover = api.load_scenario("hover_square", duration_s=0.05)
+    tuned = read_tuned_raw(f)["lqr"]["params"]
+    assert api.run(hover, "lqr", gains=f).config == tuned  # its own rig: taken
+    with pytest.raises(QuadrigError, match=r"\[lqr\] was tuned on rig hover, not on rig "
+                       r"seed \(this run's\)"):
+        api.run(api.load_scenario("nominal", duration_s=0.05), "lqr", gains=f)
+    with pytest.raises(QuadrigError, match=r"\[lqr\] was tuned on rig seed, not on rig hover"):
+        api.run(hover, "lqr", gains=PAPER_PATH)  # a seed file on the Hover
+    assert api.run(hover, "pid", gains=f).config == {}  # no entry for it: the defaults
+    c = quadrig(tmp_path, "run", "--controller", "lqr", "--gains", "t.toml", "--no-record",
+                "--duration", "0.05")
+    assert c.returncode == 2 and len(c.stderr.strip().splitlines()) == 1
+    assert "was tuned on rig hover, not on rig seed" in c.stderr
+    rb = quadrig(tmp_path, "tune", "lqr", "--objective", "robust", "--rig", "hover",
+                 "--out", "r.toml")  # its design set is the seed's: refused, not ignored
+    assert rb.returncode == 2 and "--objective robust tunes on the default rig" in rb.stderr
+    assert not (tmp_path / "r.toml").exists()

@@ -267,6 +267,13 @@ def run_robust(args: argparse.Namespace) -> int:
         if getattr(args, opt) is not None:
             raise QuadrigError(f"--{opt.replace('_', '-')} is for --objective itse; "
                                "robust tuning has --generations and --popsize")
+    if args.rig is not None:  # its design set (plants, sensors, faults) is the seed rig's
+        from quadrig_mj.sim.scenarios import load_scenario
+
+        on = load_scenario(tuning.TUNING_SCENARIO).with_rig(args.rig).scenario
+        if on.rig is not None:
+            raise QuadrigError(f"--rig {args.rig}: --objective robust tunes on the default "
+                               "rig's design set only; tune another rig with --objective itse")
     if args.no_regulation_checks:
         raise QuadrigError("--no-regulation-checks is for --objective itse (the robust "
                            "design set already holds the corners)")

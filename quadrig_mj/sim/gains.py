@@ -27,7 +27,7 @@ from quadrig_mj.sim.scenarios import ScenarioSpec, controllers_model, load_scena
 
 __all__ = ["DEFAULT_GAINS", "GAIN_SETS", "GAINS", "PAPER_GAINS", "PAPER_PATH", "GainSet",
            "Gains", "controller_config", "gain_set", "gain_set_path", "gains_source",
-           "make_controller", "read_gains", "read_tuned_raw", "tuned_params"]
+           "make_controller", "read_gains", "read_rigs", "read_tuned_raw", "tuned_params"]
 
 
 
@@ -64,6 +64,8 @@ class GainSet:
                                                       compare=False)
     #: The rig folder a named set was resolved for (None: the default rig's).
     rig: str | None = None
+    #: A gains file's entries' ``rig`` (the rig each was tuned on; :func:`read_rigs`).
+    rigs: Mapping[str, str] = field(default_factory=dict, repr=False, compare=False)
 
     @property
     def where(self) -> str:
@@ -94,6 +96,23 @@ class GainSet:
         it), else one under the reference as written (files of older versions), else None."""
         k = qc.gains_key(controller)
         return k if k in self.entries else controller if controller in self.entries else None
+
+    def check_rig(self, controller: str, spec: ScenarioSpec | None) -> None:
+        """Refuse, in one line, a gains file's entry tuned on another rig than ``spec``'s:
+        ``quadrig tune --rig RIG`` writes ``rig = "NAME"`` into an entry tuned on a rig
+        other than the default one; an entry without it was tuned on the default rig
+        (``seed``). A rig's own gain sets (``gains/NAME.toml`` in its folder) are its own
+        and not checked."""
+        k = self.key(controller)
+        if self.label != "file" or spec is None or k is None:
+            return
+        tuned = self.rigs.get(k, DEFAULT_RIG)
+        run = spec.scenario.rig_name
+        if tuned != run:
+            raise QuadrigError(
+                f"gains file {self.where}: [{k}] was tuned on rig {tuned}, not on rig {run} "
+                f"(this run's): tune it there (quadrig tune {controller} --rig {run}) or "
+                "choose other --gains")
 
     def params(self, controller: str) -> dict[str, Any]:
         """``controller``'s parameters from the set ({} when it has no entry)."""
@@ -156,7 +175,7 @@ def gain_set(gains: Gains = None) -> GainSet:
         raise QuadrigError(f"gains {os.fspath(gains)!r} is none of {', '.join(GAINS)} and "
                            f"{what} (a gains file is written by quadrig tune --out FILE)")
     path = path.absolute()
-    return GainSet("file", path, read_gains(path))
+    return GainSet("file", path, read_gains(path), rigs=read_rigs(path))
 
 
 def controller_config(name: str, spec: ScenarioSpec | None = None,
@@ -166,7 +185,9 @@ def controller_config(name: str, spec: ScenarioSpec | None = None,
     gain set's entry for it (:func:`gain_set`; none for ``"defaults"`` or when the set has
     no entry), the scenario file's ``[controller.config]`` (if the file names this
     controller), then ``config``. Returns only the overrides of the defaults."""
-    out = gain_set(gains).for_spec(spec).params(name)
+    chosen = gain_set(gains).for_spec(spec)
+    chosen.check_rig(name, spec)
+    out = chosen.params(name)
     if spec is not None and spec.controller == name:
         out.update(spec.controller_config)
     out.update(config or {})
@@ -211,6 +232,26 @@ def read_gains(path: Path) -> dict[str, dict[str, Any]]:
         if not isinstance(params, dict):
             raise QuadrigError(f"gains file {path}: [{name}] lacks a [{name}.params] table")
         out[name] = dict(params)
+    return out
+
+
+#: The rig an entry of a gains file without ``rig`` was tuned on (every file written before
+#: rigs existed, and every tuning on the default rig: their entries stay as they were).
+DEFAULT_RIG = "seed"
+
+
+def read_rigs(path: Path) -> dict[str, str]:
+    """``{controller: rig}`` of the entries of a gains file that name the rig they were
+    tuned on (``rig = "NAME"``, written by ``quadrig tune --rig``); a ``rig`` that is not a
+    string is a one-line error."""
+    out = {}
+    for name, e in read_tuned_raw(path).items():
+        rig = e.get("rig") if isinstance(e, dict) else None
+        if rig is None:
+            continue
+        if not isinstance(rig, str):
+            raise QuadrigError(f"gains file {path}: [{name}] rig = {rig!r} is not a rig's name")
+        out[name] = rig
     return out
 
 

@@ -43,7 +43,8 @@ from quadrig_mj.errors import QuadrigError
 from quadrig_mj.outputs import AtomicOutput
 # Gain-set and controller-config resolution live in quadrig_mj.sim.gains (below the studies
 # layer: one run does not depend on studies); re-exported here for existing imports.
-from quadrig_mj.sim.gains import (DEFAULT_GAINS, GAIN_SETS, GAINS, PAPER_GAINS,  # noqa: F401
+from quadrig_mj.sim.gains import (DEFAULT_GAINS, DEFAULT_RIG, GAIN_SETS, GAINS,  # noqa: F401
+                                  PAPER_GAINS,
                                   PAPER_PATH, GainSet, Gains, controller_config, gain_set,
                                   gain_set_path, gains_source, make_controller, read_gains,
                                   read_tuned_raw, tuned_params)
@@ -182,6 +183,9 @@ class TuneResult:
     start_itse: float = math.inf  # best ITSE among the starting points [rad^2 s^2]
     check_runs: int = 0  # runs spent on regulation_checks (not counted in evaluations)
     history: tuple[Evaluation, ...] = field(default=(), repr=False, compare=False)
+    #: The rig it was tuned on (the scenario's, ``rig.toml`` name); the entry says so
+    #: (``rig = "NAME"``) unless it is the default rig's (``gains.DEFAULT_RIG``).
+    rig: str = DEFAULT_RIG
 
 
 def objective(m: Metrics) -> float:
@@ -381,7 +385,7 @@ def tune(controller: str, spec: ScenarioSpec | None = None,
                       settings=settings,
                       stopped_by="step" if step < settings.min_step else "budget",
                       start_itse=start_itse, check_runs=check_runs[0],
-                      history=tuple(cache[k] for k in order))
+                      history=tuple(cache[k] for k in order), rig=spec.scenario.rig_name)
 
 
 # ------------------------------------------------------------------ gains files
@@ -417,6 +421,8 @@ def entry(r: TuneResult) -> dict[str, Any]:
     """The file entry of one result (what ``write_tuned`` stores and ``--check`` compares)."""
     e: dict[str, Any] = {"scenario": r.scenario, "itse": r.itse, "evaluations": r.evaluations,
                          "check_runs": r.check_runs, "stopped_by": r.stopped_by}
+    if r.rig != DEFAULT_RIG:  # the default rig's entries stay as they were (paper.toml)
+        e["rig"] = r.rig
     if math.isfinite(r.start_itse):
         e["start_itse"] = r.start_itse
     e["params"] = dict(r.params)
