@@ -91,3 +91,29 @@ def test_a_tuned_file_records_its_rig_and_refuses_another(tmp_path: Path) -> Non
                  "--out", "r.toml")  # its design set is the seed's: refused, not ignored
     assert rb.returncode == 2 and "--objective robust tunes on the default rig" in rb.stderr
     assert not (tmp_path / "r.toml").exists()
+
+
+# ---------------------------------------------------------- 3. quadrig compare --rig
+
+def test_compare_on_the_hover_is_a_scoreboard_without_paper_tables(tmp_path: Path) -> None:
+    from quadrig_mj.cli.compare_rig import rig_scenarios
+
+    specs, refused = rig_scenarios("hover")
+    assert [s.name for s in specs] == ["hover_square", "nominal"]  # own first, then seed's
+    assert any(r.startswith("realistic: ") and "motor lag" in r for r in refused)
+    r = quadrig(tmp_path, "compare", "--rig", "hover", "--mc", "2",
+                "--controllers", "courseware-lqr,sliding-mode")
+    assert r.returncode == 0, r.stderr
+    md = (tmp_path / "compare" / "rig_hover.md").read_text()
+    assert not (tmp_path / "compare" / "reproduction.md").exists()  # no paper tables
+    assert "No paper tables" in md and "effort about hover [V s]" in md
+    board = [ln for ln in md.splitlines() if ln.startswith("| courseware-lqr")
+             or ln.startswith("| sliding-mode")]
+    assert len(board) == 2
+    cw, sm = (ln.split(" | ") for ln in board)
+    out = api.run("hover_square", "courseware-lqr")
+    assert cw[0] == "| courseware-lqr (hover robust)" and cw[1] == f"{out.metrics.itse:.3g}"
+    assert cw[6].startswith("0/2") and cw[9].rstrip(" |") == "1/1"  # MC; seed nominal passed
+    # sliding mode does not regulate hover_square (docs/rigs.md): the board says so
+    assert sm[0] == "| sliding-mode (no rig entry: defaults)" and "FAIL" in sm[1]
+    assert "**Best all-round: courseware-lqr (hover robust)**" in md

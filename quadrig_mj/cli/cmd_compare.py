@@ -73,6 +73,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--workers", type=int, default=None,
                    help="report: worker processes of the robustness runs (default: all "
                    "cores)")
+    from quadrig_mj.cli.names import add_rig_argument
+    add_rig_argument(p)
+    p.epilog = ("--rig RIG (not the default rig): a scoreboard and verdict of the "
+                "controllers that run on it, no paper tables (quadrig_mj/cli/compare_rig.py)")
     from quadrig_mj.cli.recording import add_arguments
     add_arguments(p, many=True)
     from quadrig_mj.progress import add_progress_argument
@@ -83,6 +87,11 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from quadrig_mj.report import reproduction as report
 
+    if args.rig is not None:
+        from quadrig_mj.sim.scenarios import load_scenario
+
+        if load_scenario("nominal").with_rig(args.rig).scenario.rig is not None:
+            return _run_rig(args)
     if args.scenario is not None:
         if args.out_dir is not None or args.docs:
             raise QuadrigError("compare: --out-dir and --docs write the paper's report; they "
@@ -132,6 +141,23 @@ def run(args: argparse.Namespace) -> int:
         print(note)
     print("compare: " + job.timing_line())
     return 0
+
+
+def _run_rig(args: argparse.Namespace) -> int:
+    """``--rig`` naming another rig than the default one: :mod:`quadrig_mj.cli.compare_rig`."""
+    from quadrig_mj.cli import compare_rig
+    from quadrig_mj import limits
+
+    for opt in ("scenario", "json", "set"):
+        if getattr(args, opt):
+            raise QuadrigError(f"compare --rig {args.rig}: --{opt} does not go with another "
+                               "rig's scoreboard")
+    if args.docs or args.gains not in (None, "robust"):
+        raise QuadrigError(f"compare --rig {args.rig}: --docs and --gains are the seed's "
+                           "report's (another rig's board uses the rig's robust set)")
+    mc = compare_rig.DEFAULT_MC if args.mc is None else args.mc
+    limits.check_count("--mc", mc, limits.MAX_SWEEP_PLANTS, minimum=0)
+    return compare_rig.run(args, args.rig, mc)
 
 
 #: Time the exit guard grants for writing the partial report after a signal [s] (its
