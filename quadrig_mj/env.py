@@ -6,7 +6,9 @@ task's (:mod:`quadrig_mj.rl`, shared with the gymnasium environment
 :mod:`quadrig_mj.gym_env`); see that module's docstring for the units and bounds.
 
 * ``action_spec()``: ``BoundedArray((4,), float64, -1, 1)``; rotor speeds
-  ``env.task.omega(a)`` [rad/s], hover at ``a = 0``.
+  ``env.task.omega(a)`` [rad/s], hover at ``a = 0``. On a voltage rig: ``voltage_action``,
+  the volts themselves within the rig's limits, and the observation's inputs are
+  ``voltages`` [V] (:mod:`quadrig_mj.rl`).
 * ``observation_spec()``: ``angles`` [rad], ``rates`` [rad/s], ``rotor_speeds`` [rad/s],
   each a ``BoundedArray`` with the task's bounds.
 * Default scenario ``nominal`` (ideal sensors and board); ``realistic`` gives the
@@ -30,7 +32,8 @@ import dm_env
 import numpy as np
 from dm_env import specs
 
-from quadrig_mj.rl import OBS_PARTS, RigTask, make_task
+from quadrig_mj.plant.params import ROTOR_SPEED
+from quadrig_mj.rl import OBS_PARTS, RigTask, make_task  # noqa: F401 (OBS_PARTS: re-export)
 from quadrig_mj.sim.hardware import HardwareConfig
 from quadrig_mj.studies.tuning import Gains
 
@@ -58,13 +61,16 @@ class RigEnv(dm_env.Environment):
 
     # ----------------------------------------------------------------- specs
     def action_spec(self) -> specs.BoundedArray:
-        return specs.BoundedArray((4,), np.float64, -1.0, 1.0, name="rotor_action")
+        t = self.task
+        return specs.BoundedArray((4,), np.float64, t.action_low.copy(), t.action_high.copy(),
+                                  name="rotor_action" if t.input_kind == ROTOR_SPEED
+                                  else f"{t.input_kind.replace('-', '_')}_action")
 
     def observation_spec(self) -> OrderedDict:
         t = self.task
         return OrderedDict((k, specs.BoundedArray((s.stop - s.start,), np.float64,
                                                   t.obs_low[s], t.obs_high[s], name=k))
-                           for k, s in OBS_PARTS.items())
+                           for k, s in t.obs_parts.items())
 
     def control_timestep(self) -> float:
         return self.task.control_timestep_s
@@ -75,7 +81,7 @@ class RigEnv(dm_env.Environment):
             self.random = np.random.default_rng(seed)
         obs = self.task.reset(self.random)
         self._reset_next = False
-        return dm_env.restart(_split(obs))
+        return dm_env.restart(self._split(obs))
 
     def step(self, action: Any) -> dm_env.TimeStep:
         self.task.check_action(action)  # refused even where dm_env would reset instead
@@ -83,15 +89,15 @@ class RigEnv(dm_env.Environment):
             return self.reset()
         obs, reward, terminated, truncated = self.task.step(action)
         if not (terminated or truncated):
-            return dm_env.transition(reward, _split(obs))
+            return dm_env.transition(reward, self._split(obs))
         self._reset_next = True
         if truncated:
-            return dm_env.truncation(reward, _split(obs))
-        return dm_env.termination(reward, _split(obs))
+            return dm_env.truncation(reward, self._split(obs))
+        return dm_env.termination(reward, self._split(obs))
 
 
-def _split(obs: np.ndarray) -> OrderedDict:
-    return OrderedDict((k, obs[s].copy()) for k, s in OBS_PARTS.items())
+    def _split(self, obs: np.ndarray) -> OrderedDict:
+        return OrderedDict((k, obs[s].copy()) for k, s in self.task.obs_parts.items())
 
 
 def make_env(scenario: str | os.PathLike[str] = "nominal", *, seed: int | None = 0,

@@ -59,7 +59,8 @@ class RigGymEnv(gymnasium.Env):
                  **options: Any) -> None:
         self.task = task if task is not None else make_task(scenario, **options)
         t = self.task
-        self.action_space = spaces.Box(-1.0, 1.0, (4,), np.float64)
+        self.action_space = spaces.Box(t.action_low.copy(), t.action_high.copy(), (4,),
+                                       np.float64)
         self.observation_space = spaces.Box(t.obs_low.copy(), t.obs_high.copy(), (10,),
                                             np.float64)
         self.metadata = {"render_modes": [], "render_fps": 1.0 / t.control_timestep_s}

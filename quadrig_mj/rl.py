@@ -39,6 +39,15 @@ the input checks. The wrappers only translate to their libraries' types.
   rotors' drag torque (0.24 N m over 2 pi on 0.013 kg m^2) gives 15 rad/s plus 7.4 rad/s
   from the propellers' own angular momentum; 50 rad/s leaves twice that as margin for the
   rate estimate's noise, so the clip only acts on a diverged state.
+* **On a voltage rig** (``rig="hover"``, docs/rigs.md): the action is the four inputs
+  themselves in the rig's unit, volts in the rig's input order (``rig.input_names``: front,
+  back, right, left on the Hover), bounded by the actuators' ``ctrlrange`` (the rig's
+  ``input_limits``, +/-24 V) and clipped into it (:attr:`RigTask.action_low`,
+  ``action_high``); the observation is the angles and rates in the rig's state order
+  (yaw, pitch, roll on the Hover; an unlimited yaw is unbounded) and the four voltages
+  held, within the same limits (dm_env key ``voltages``). Episodes start from the rig's
+  keyframe inputs (0 V). The vector environment steps a voltage rig on the per-sample path
+  (its compiled kernel is the rotor-speed rig's).
 * **Reward**: ``-|(phi, theta, psi) - reference|`` [rad] of the true state: regulation to
   level, or tracking of the scenario's ``[reference]`` (``docs/references.md``). With a
   reference, observations 0..5 are the sensed tracking errors (sensed angles and rates
@@ -72,7 +81,7 @@ import numpy as np
 
 from quadrig_controllers.base import accepts_ref, as_batch
 from quadrig_mj.errors import QuadrigError
-from quadrig_mj.plant.model import ANGLE_JOINTS, ROTOR_SPEED, Rig
+from quadrig_mj.plant.model import ROTOR_SPEED, Rig
 from quadrig_mj.sim.envstep import (all_finite, observation_row, omega_of_action_row,
                                      reward_row)
 from quadrig_mj.sim.hardware import HardwareConfig
@@ -114,7 +123,7 @@ class RigTask:
     def __init__(self, scenario: Scenario, rig: Rig, control_timestep_s: float,
                  time_limit_s: float, max_initial_angle_rad: float = 0.5,
                  baseline: Any = None, baseline_gains: str = "") -> None:
-        lims = np.array([rig.joint_range(n) for n in ANGLE_JOINTS])
+        lims = np.array(rig.state_ranges(), dtype=float)  # state order; yaw may be unlimited
         if not (isinstance(max_initial_angle_rad, (int, float))
                 and not isinstance(max_initial_angle_rad, bool)
                 and math.isfinite(max_initial_angle_rad) and max_initial_angle_rad >= 0
@@ -129,8 +138,22 @@ class RigTask:
         self.scenario.substeps(rig.model.opt.timestep)  # one-line error if not a multiple
         self.scenario.control_steps()
         p = rig.params
-        self.omega_min, self.omega_max = float(p.omega_min), float(p.omega_max)
-        self.omega_hover = float(p.omega_hover)
+        #: The rig's input kind: rotor speeds (normalized actions) or another input whose
+        #: action is the input itself in its unit (volts: module docstring).
+        self.input_kind, self.input_unit = rig.input_kind, rig.input_unit
+        self._normalized = rig.input_kind == ROTOR_SPEED
+        # the inputs' limits (rad/s, or the actuators' ctrlrange [V]): the observation's
+        # bounds of the inputs, and of a voltage rig's actions
+        self.omega_min, self.omega_max = (float(v) for v in rig.input_limits)
+        self.omega_hover = float(p.omega_hover) if self._normalized else math.nan
+        #: The action's bounds (4,): [-1, 1] about hover (rotor speeds), else the limits.
+        self.action_low = np.full(4, -1.0 if self._normalized else self.omega_min)
+        self.action_high = np.full(4, 1.0 if self._normalized else self.omega_max)
+        #: The observation's parts (dm_env's keys): :data:`OBS_PARTS`, the inputs named
+        #: by the input kind on another rig (``voltages``).
+        self.obs_parts = OBS_PARTS if self._normalized else {
+            "angles": OBS_PARTS["angles"], "rates": OBS_PARTS["rates"],
+            f"{rig.input_kind.replace('-', '_')}s": OBS_PARTS["rotor_speeds"]}
         # Angles are tracking errors when the scenario has a reference: any angle minus any
         # reference inside the joint range lies within twice the range's half-widths.
         span = (lims[:, 1] - lims[:, 0]) if not self.scenario.reference.is_zero else None
@@ -164,13 +187,23 @@ class RigTask:
             except (TypeError, ValueError):
                 a = None
         if a is None or a.shape != (4,) or not all_finite(a):
-            raise QuadrigError(f"action {action!r} must be 4 finite numbers in [-1, 1] "
-                               "(one per rotor; 0 = hover)")
+            raise QuadrigError(f"action {action!r} must be 4 finite numbers in "
+                               + self.action_text)
         return a
+
+    @property
+    def action_text(self) -> str:
+        """What an action holds, for messages."""
+        if self._normalized:
+            return "[-1, 1] (one per rotor; 0 = hover)"
+        return (f"[{self.omega_min:g}, {self.omega_max:g}] {self.input_unit} (one per "
+                f"input: {', '.join(self.rig.input_names)})")
 
     def omega(self, action: Any) -> np.ndarray:
         """Rotor speeds [rad/s] of a normalized action (clipped to [-1, 1] first;
         :func:`~quadrig_mj.sim.envstep.omega_of_action_row`)."""
+        if not self._normalized:  # the action is the input itself: clipped to its limits
+            return np.clip(self.check_action(action), self.omega_min, self.omega_max)
         out = np.empty(4)
         omega_of_action_row(self.check_action(action), self.omega_hover, self.omega_min,
                             self.omega_max, out)
@@ -179,6 +212,8 @@ class RigTask:
     def action(self, omega: Any) -> np.ndarray:
         """The normalized action of rotor speeds [rad/s] (the inverse of :meth:`omega`)."""
         w = np.clip(np.asarray(omega, dtype=float), self.omega_min, self.omega_max)
+        if not self._normalized:
+            return w
         h = self.omega_hover
         return np.where(w >= h, (w - h) / (self.omega_max - h), (w - h) / (h - self.omega_min))
 
@@ -265,17 +300,15 @@ def make_task(scenario: str | os.PathLike[str] = "nominal", *,
     controller name whose action the task computes every step (module docstring), built
     with the gain set ``gains`` (None: ``robust``; ``paper``, ``defaults`` or a gains
     file's path), which is checked even without a baseline. ``rig``: ``"seed"`` or a
-    rotor-speed rig folder (docs/rigs.md; None: the scenario's); the actions are rotor
-    speeds, so a voltage rig is refused (one line)."""
+    rig folder (docs/rigs.md; None: the scenario's); on a voltage rig the actions are
+    the volts themselves and the observation is in the rig's state order (module
+    docstring)."""
     for name, v in (("control_timestep_s", control_timestep_s), ("time_limit_s", time_limit_s)):
         if isinstance(v, bool) or not (isinstance(v, (int, float)) and math.isfinite(v)
                                        and v > 0):
             raise QuadrigError(f"{name} = {v!r} must be a finite number > 0")
     gset = gain_set(gains)  # a bad name or file: one line, baseline or not
     spec = load_scenario(scenario).with_rig(rig)
-    if spec.scenario.input_kind != ROTOR_SPEED:
-        raise QuadrigError(f"rig {spec.scenario.rig_name}: the environments' actions are rotor "
-                           f"speeds; a {spec.scenario.input_kind} rig is not supported yet")
     sc = spec.scenario
     if hardware is not None:
         sc = dataclasses.replace(sc, hardware=hardware)

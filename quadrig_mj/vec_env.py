@@ -50,6 +50,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from quadrig_mj.errors import QuadrigError
+from quadrig_mj.plant.params import ROTOR_SPEED
 from quadrig_mj.rl import RigTask, make_task
 from quadrig_mj.sim import kernels, mjc, wholerun
 from quadrig_mj.sim.envstep import vec_step
@@ -88,7 +89,8 @@ class RigVectorEnv(VectorEnv):
         task = make_task(scenario, **options)
         #: Each environment's task (its loop is that environment's episode).
         self.tasks: list[RigTask] = [copy.copy(task) for _ in range(n)]
-        self.single_action_space = spaces.Box(-1.0, 1.0, (4,), np.float64)
+        self.single_action_space = spaces.Box(task.action_low.copy(), task.action_high.copy(),
+                                              (4,), np.float64)
         self.single_observation_space = spaces.Box(task.obs_low.copy(), task.obs_high.copy(),
                                                    (10,), np.float64)
         self.action_space = batch_space(self.single_action_space, n)
@@ -262,12 +264,16 @@ class RigVectorEnv(VectorEnv):
         if a is None or a.shape != (n, 4):
             got = "" if a is None else f" of shape {a.shape}"
             raise QuadrigError(f"actions {type(actions).__name__}{got} must be {n} x 4 finite "
-                               "numbers in [-1, 1] (a row per environment; 0 = hover)")
+                               "numbers in " + ("[-1, 1] (a row per environment; 0 = "
+                                                "hover)" if self.tasks[0].input_kind ==
+                                                ROTOR_SPEED else
+                                                f"{self.tasks[0].action_text}, a row per "
+                                                "environment"))
         ok = np.isfinite(a).all(axis=1)
         if not ok.all():
             i = int(np.flatnonzero(~ok)[0])
             raise QuadrigError(f"actions[{i}] = {a[i].tolist()} must be 4 finite numbers in "
-                               "[-1, 1] (one per rotor; 0 = hover)")
+                               + self.tasks[0].action_text)
         return a
 
     def step(self, actions: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray,

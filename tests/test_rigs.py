@@ -331,6 +331,5 @@ def test_the_environments_take_the_rig(tmp_path: Path) -> None:
     a, b = make_env(time_limit_s=0.1), make_env(time_limit_s=0.1, rig="seed")
     assert a.task.scenario == b.task.scenario
     assert RigGymEnv(time_limit_s=0.1, rig="seed").task.scenario == a.task.scenario
-    with pytest.raises(QuadrigError, match="rig hover: the environments' actions are rotor "
-                       "speeds; a voltage rig is not supported yet"):
-        make_env(rig="hover")
+    hover = make_env(rig="hover", time_limit_s=0.1)  # volts: tests/test_rigs_more.py
+    assert hover.action_spec().name == "voltage_action"

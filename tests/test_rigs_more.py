@@ -117,3 +117,56 @@ def test_compare_on_the_hover_is_a_scoreboard_without_paper_tables(tmp_path: Pat
     # sliding mode does not regulate hover_square (docs/rigs.md): the board says so
     assert sm[0] == "| sliding-mode (no rig entry: defaults)" and "FAIL" in sm[1]
     assert "**Best all-round: courseware-lqr (hover robust)**" in md
+
+
+# ------------------------------------------------ 4. the environments on a voltage rig
+
+def test_the_environments_take_volts_on_the_hover() -> None:
+    from quadrig_mj.env import make_env
+    from quadrig_mj.gym_env import RigGymEnv
+    from quadrig_mj.plant.rigdesc import load_rig_folder
+    from quadrig_mj.vec_env import RigVectorEnv
+
+    p = load_rig_folder("hover").params
+    e = make_env(rig="hover", time_limit_s=0.5, max_initial_angle_rad=0.0)
+    spec = e.action_spec()
+    assert spec.name == "voltage_action" and np.all(spec.minimum == p.v_min) \
+        and np.all(spec.maximum == p.v_max) and (p.v_min, p.v_max) == (-24.0, 24.0)
+    assert list(e.observation_spec()) == ["angles", "rates", "voltages"]
+    e.reset()
+    v = 10.0  # right and left at 10 V: yaw torque Kt (Vr + Vl) (docs/rigs.md), no tilt
+    for _ in range(10):
+        ts = e.step(np.array([0.0, 0.0, v, v]))
+    assert np.array_equal(ts.observation["voltages"], [0.0, 0.0, v, v])
+    yaw_acc = p.Kt * 2 * v / p.inertia[0]  # state order yaw, pitch, roll
+    # constant acceleration: the semi-implicit Euler steps give the exact rate (1e-9:
+    # the stand-in inertias are 1.8e-11 above Quanser's)
+    assert np.isclose(ts.observation["rates"][0], yaw_acc * 0.1, rtol=1e-9, atol=0)
+    assert np.allclose(ts.observation["rates"][1:], 0.0, atol=1e-15)
+    ts = e.step(np.array([100.0, -100.0, 0.0, 0.0]))  # clipped into the ctrlrange
+    assert np.array_equal(ts.observation["voltages"], [24.0, -24.0, 0.0, 0.0])
+    g = RigGymEnv(rig="hover", time_limit_s=0.3)
+    assert g.action_space.low.tolist() == [-24.0] * 4 and g.observation_space.shape == (10,)
+    vec = RigVectorEnv(2, rig="hover", time_limit_s=0.3)
+    assert not vec.compiled  # the per-sample path: the compiled kernel is rotor-speed only
+    obs, _ = vec.reset(seed=1)
+    obs2, reward, *_ = vec.step(np.full((2, 4), 2.0))
+    assert obs2.shape == (2, 10) and np.all(obs2[:, 6:] == 2.0) and np.all(reward < 0)
+
+
+def test_a_seeded_hover_episode_is_deterministic() -> None:
+    from quadrig_mj.gym_env import RigGymEnv
+
+    def episode(seed: int) -> np.ndarray:
+        g = RigGymEnv("hover_square", rig="hover", time_limit_s=0.2)
+        obs, _ = g.reset(seed=seed)
+        rows, rng = [obs], np.random.default_rng(7)
+        done = False
+        while not done:
+            obs, r, term, trunc, _ = g.step(rng.uniform(0.0, 24.0, 4))
+            rows.append(np.append(obs, r))
+            done = term or trunc
+        return np.concatenate(rows)
+
+    a, b, c = episode(3), episode(3), episode(4)
+    assert len(a) == 10 + 20 * 11 and np.array_equal(a, b) and not np.array_equal(a, c)
