@@ -12,7 +12,7 @@ rig's gain set (``robust``: the rig folder's ``gains/robust.toml``, else the def
   rig accepts (a voltage rig refuses motor lag, rotor faults and inertia factors);
 
 plus a Monte-Carlo column: ``--mc N`` plants on the first scenario (:func:`api.sweep` with
-``rig=``; default 20, 0: none). Reference scenarios (steps, sweeps) are left out. Writes
+``rig=``; default 5, 0: none; ``--workers``: processes, default 1). Reference scenarios (steps, sweeps) are left out. Writes
 ``<out-dir>/rig_<NAME>.md`` (default ``./compare/``) and prints the board.
 """
 
@@ -25,8 +25,9 @@ from typing import Any
 
 from quadrig_mj.errors import QuadrigError
 
-#: Monte-Carlo plants by default (``--mc``): 20 keeps the job under a minute on 2 cores.
-DEFAULT_MC = 20
+#: Monte-Carlo plants by default (``--mc``): 5 keeps the job under a minute on 2 cores
+#: (a weak bound: 0/5 failures bound the rate by 45 % at 95 %; ask for more with --mc).
+DEFAULT_MC = 5
 
 
 def rig_scenarios(rig: str) -> tuple[list[Any], list[str]]:
@@ -75,20 +76,22 @@ def run(args: argparse.Namespace, rig: str, mc: int) -> int:
     check_writable_dir(out_dir, "--out-dir")
     runs: list[dict[str, Any]] = []
     gains_of: dict[str, str] = {}
-    for c in names:
-        for spec in specs:
-            o = api.run(spec, c)
-            # a scoreboard row is named by the gains it really ran with
-            gains_of.setdefault(c, f"{sc.rig_name} robust" if not o.gains_used.startswith(
-                "defaults") else "no rig entry: defaults")
-            # the board's first column is "nominal": the seed's nominal is another column
-            group = (sb.NOMINAL if spec is first else
-                     f"seed {spec.name}" if spec.name == sb.NOMINAL else spec.name)
-            runs.append({"controller": c, "gains": gains_of[c], "group": group,
-                         **o.metrics.as_dict()})
+    pairs = [(c, spec) for c in names for spec in specs]
+    outs = api.run_many([s for _, s in pairs], [c for c, _ in pairs])  # one loop
+    for (c, spec), o in zip(pairs, outs):
+        # a scoreboard row is named by the gains it really ran with
+        gains_of.setdefault(c, f"{sc.rig_name} robust" if not o.gains_used.startswith(
+            "defaults") else "no rig entry: defaults")
+        # the board's first column is "nominal": the seed's nominal is another column
+        group = (sb.NOMINAL if spec is first else
+                 f"seed {spec.name}" if spec.name == sb.NOMINAL else spec.name)
+        runs.append({"controller": c, "gains": gains_of[c], "group": group,
+                     **o.metrics.as_dict()})
     t_runs = time.perf_counter() - t0
     if mc:
-        table = api.sweep(names, n=mc, scenario=first, rig=rig, progress=False)
+        # one process unless --workers: a pool costs more than it gains on 2 shared cores
+        table = api.sweep(names, n=mc, scenario=first, rig=rig, progress=False,
+                          workers=1 if args.workers is None else args.workers)
         runs += [{**r, "gains": gains_of[str(r["controller"])], "group": rb.MC_GROUP}
                  for r in table.rows]
     rows = sb.rows_from(runs)
@@ -97,6 +100,8 @@ def run(args: argparse.Namespace, rig: str, mc: int) -> int:
     board = sb.markdown(rows).split("\n", 1)
     head = (board[0].replace("effort about hover [rad]", f"effort about hover [{effort}]")
             .replace("faults passed", "other scenarios passed"))
+    # the verdict's sentences give the effort in the seed's unit: the rig's instead
+    verdict = [v.replace(" rad about hover", f" {effort} about hover") for v in sb.verdict(rows)]
     others = [f"seed {s.name}" if s.name == sb.NOMINAL else s.name for s in specs[1:]]
     text = "\n".join([
         f"# quadrig compare --rig {rig}: {sc.rig_description.title}", "",
@@ -111,12 +116,12 @@ def run(args: argparse.Namespace, rig: str, mc: int) -> int:
         "verdict's words \"nominal\" and \"rotors\" mean the first scenario and the rig's "
         "inputs here.", "",
         head + "\n" + board[1], "",
-        *[s + "\n" for s in sb.verdict(rows)],
+        *[s + "\n" for s in verdict],
         "Seed scenarios the rig refuses:", "",
         *[f"- {r}" for r in refused], ""])
     path = write_output(out_dir / f"rig_{sc.rig_name}.md", text, True)
     from quadrig_mj.cli.cmd_compare import _plain
-    for line in sb.terminal(rows) + [""] + [_plain(s) for s in sb.verdict(rows)]:
+    for line in sb.terminal(rows) + [""] + [_plain(s) for s in verdict]:
         print(line)
     print(f"wrote {path}")
     print(f"compare --rig {rig}: done in {time.perf_counter() - t0:.0f} s "
