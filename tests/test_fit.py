@@ -246,8 +246,10 @@ def test_quadrig_fit_refuses_bad_options_in_one_line(tmp_path: Path, clean_log: 
     csv.write_text(write_csv(clean_log))
     for argv, message in (
             (["fit", str(csv), "--rig", "hover"], "-o FOLDER is required"),
+            (["fit", str(csv), "--rig", "hover", "-o", str(tmp_path / "x"), "--params", "bb"],
+             "unknown parameter 'bb'"),
             (["fit", str(csv), "--rig", "hover", "-o", str(tmp_path / "x"), "--params", "b"],
-             "unknown parameter 'b'"),
+             "'b' is not a parameter of a voltage rig"),
             (["fit", "--check", str(csv), "--rig", "hover", "-o", str(tmp_path / "x")],
              "takes no -o"),
             (["fit", str(csv), "--rig", "nosuchrig", "-o", str(tmp_path / "x")],
@@ -293,7 +295,7 @@ def test_a_seed_recording_is_read_as_a_log_by_role(tmp_path: Path) -> None:
     np.testing.assert_array_equal(log.t, rec.t_cmd)
     with pytest.raises(QuadrigError, match="rig hover is a voltage rig"):
         read_log(out, HOVER)
-    with pytest.raises(QuadrigError, match="input kind 'rotor-speed'"):
+    with pytest.raises(QuadrigError, match="'Kf' is not a parameter of rig seed"):
         core.fit("seed", log, ("Kf",))
 
 

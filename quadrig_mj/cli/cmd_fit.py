@@ -24,20 +24,22 @@ import sys
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    from quadrig_mj.fit import CHECK_HORIZON_S, DEFAULT_PARAMS, FIT_HORIZON_S, PARAM_KEYS
+    from quadrig_mj.fit import (CHECK_HORIZON_S, DEFAULT_PARAMS, DEFAULT_PARAMS_ROTOR,
+                                FIT_HORIZON_S, PARAM_KEYS)
 
     p = sub.add_parser("fit", help="fit a rig's parameters to a log (mujoco.sysid), or "
                        "--check a rig's prediction error on one", description=__doc__,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("log", metavar="LOG", help="the log: a quadrig recording (.mcap) or CSV")
     p.add_argument("--rig", required=True, metavar="RIG",
-                   help="the rig: a built-in rig's name (hover) or a rig folder")
+                   help="the rig: a built-in rig's name (hover, seed) or a rig folder")
     p.add_argument("-o", "--output", metavar="FOLDER", default=None,
                    help="write the fitted rig folder and its report here")
     p.add_argument("--check", action="store_true",
                    help="print the rig's prediction error on LOG; fit nothing")
     p.add_argument("--params", default=None, metavar="P,P,...",
-                   help=f"the parameters to free (default {','.join(DEFAULT_PARAMS)}; "
+                   help=f"the parameters to free (default {','.join(DEFAULT_PARAMS)}; on a "
+                   f"rotor-speed rig {','.join(DEFAULT_PARAMS_ROTOR)}; "
                    f"known: {', '.join(PARAM_KEYS)})")
     p.add_argument("--window", default=None, metavar="T0:T1",
                    help="the span of the log to use [s] (default: all of it)")
@@ -66,7 +68,7 @@ def run(args: argparse.Namespace) -> int:
     from quadrig_mj.fit import core
     from quadrig_mj.fit.logs import read_log
     from quadrig_mj.limits import check_count
-    from quadrig_mj.plant.rigdesc import load_rig_folder, read_description
+    from quadrig_mj.plant.rigdesc import read_description
 
     desc = read_description(args.rig)
     log = read_log(args.log, desc)
@@ -75,14 +77,14 @@ def run(args: argparse.Namespace) -> int:
             raise QuadrigError("fit --check measures a rig; it takes no -o, --params or "
                                "--holdout")
         span = _span(log, args.window, "--window")
-        rig = _voltage_rig(load_rig_folder, args.rig, desc)
+        rig = core.load_fit_rig(args.rig)
         pred = core.predict(rig, span, args.horizon or core.CHECK_HORIZON_S)
         print(f"rig {desc.name} on {args.log}: {pred.line()}")
         return 0
     if args.output is None:
         raise QuadrigError("fit: -o FOLDER is required (or --check)")
     check_count("--max-iter", args.max_iter, 10_000)
-    keys = core.parse_params(args.params)
+    keys = core.parse_params(args.params, desc.kind)
     span = _span(log, args.window, "--window")
     holdout = {}
     if args.holdout is not None:
@@ -114,15 +116,6 @@ def run(args: argparse.Namespace) -> int:
               f"{b.line().split(': ', 1)[1]}")
     print("wrote " + ", ".join(str(p) for p in written))
     return 0
-
-
-def _voltage_rig(load, ref, desc):  # type: ignore[no-untyped-def]
-    from quadrig_mj.errors import QuadrigError
-
-    if desc.kind != "voltage":
-        raise QuadrigError(f"fit --check: rig {desc.name} has input kind {desc.kind!r}; "
-                           "the check simulates voltage rigs")
-    return load(ref)
 
 
 def _outside(log, span, before: bool):  # type: ignore[no-untyped-def]

@@ -36,9 +36,12 @@ import mujoco
 import numpy as np
 
 from quadrig_mj.errors import QuadrigError
-from quadrig_mj.fit import CHECK_HORIZON_S, DEFAULT_PARAMS, FIT_HORIZON_S, PARAM_KEYS
+from quadrig_mj.fit import (CHECK_HORIZON_S, DEFAULT_PARAMS, DEFAULT_PARAMS_ROTOR, FIT_HORIZON_S,
+                            PARAM_KEYS)
 from quadrig_mj.fit.logs import Log
-from quadrig_mj.plant.rigdesc import ANGLE_ROLES, VoltageRig, load_rig_folder, read_description
+from quadrig_mj.plant.rigdesc import (ANGLE_ROLES, ROTOR_SPEED, RigDescription, VoltageRig,
+                                      encoders_in_state_order, load_rig_folder,
+                                      read_description)
 
 __all__ = ["CATALOGUE", "DEFAULT_PARAMS", "FitResult", "FreeParam", "Prediction",
            "Segments", "fit", "make_segments", "parse_params", "predict", "require_sysid"]
@@ -90,6 +93,8 @@ class FreeParam:
     prior: float | None = None
     #: Where to start when the nominal value sits on a bound the fit cannot leave from.
     start: Callable[[VoltageRig], np.ndarray] | None = None
+    #: The input kinds of rig it applies to.
+    kinds: tuple[str, ...] = ("voltage",)
 
     @property
     def size(self) -> int:
@@ -114,6 +119,16 @@ def _set_gear(spec: mujoco.MjSpec, rig: VoltageRig, z: float | None, rz: float |
             g[2] = z
         if rz is not None:
             g[5] = math.copysign(rz, g0[5])
+        act.gear = g
+
+
+def _set_aero(spec: mujoco.MjSpec, rig: "RotorFitRig", col: int, v: float) -> None:
+    # a rotor-speed rig's aero actuators: gear z = b (thrust), |gear rz| = d (drag, sign kept)
+    for a in rig.rig.aero:
+        name = mujoco.mj_id2name(rig.model, mujoco.mjtObj.mjOBJ_ACTUATOR, int(a))
+        act = spec.actuator(name)
+        g = np.array(act.gear, dtype=float)
+        g[col] = math.copysign(v, rig.model.actuator_gear[a, col])
         act.gear = g
 
 
@@ -164,6 +179,17 @@ def _set_com(spec: mujoco.MjSpec, rig: VoltageRig, v: np.ndarray) -> None:
         spec.body(name).pos = pos
 
 
+def _aero_param(key: str, doc: str, unit: str, col: int) -> FreeParam:
+    """A rotor-speed rig's aero coefficient ``key`` (``b`` or ``d`` of its read-back
+    parameters), gear column ``col`` of every aero actuator, within 0.2-5 times the rig's."""
+    def value(r: Any) -> np.ndarray:
+        return _arr(getattr(r.rig.params, key))
+    return FreeParam(key, "rotor-speed rig: " + doc, unit, False, nominal=value,
+                     bounds=lambda r: (0.2 * value(r), 5.0 * value(r)), ref=value,
+                     apply=lambda s, r, v: _set_aero(s, r, col, float(v[0])),
+                     kinds=(ROTOR_SPEED,))
+
+
 def _inertia(rig: VoltageRig) -> np.ndarray:
     return np.asarray(rig.params.inertia, dtype=float)
 
@@ -189,11 +215,11 @@ CATALOGUE: dict[str, FreeParam] = {p.key: p for p in (
     FreeParam("damping", "viscous joint damping (joint damping, its linear term)",
               "N m s/rad", True, nominal=lambda r: np.asarray(r.params.damping, float),
               bounds=lambda r: (np.zeros(3), np.full(3, 1.0)), ref=lambda r: np.full(3, 0.01),
-              apply=_set_joint("damping", 0)),
+              apply=_set_joint("damping", 0), kinds=("voltage", ROTOR_SPEED)),
     FreeParam("friction", "dry joint friction (joint frictionloss)", "N m", True,
               nominal=lambda r: np.asarray(r.params.frictionloss, float),
               bounds=lambda r: (np.zeros(3), np.full(3, 1.0)), ref=lambda r: np.full(3, 0.01),
-              apply=_set_joint("frictionloss", None)),
+              apply=_set_joint("frictionloss", None), kinds=("voltage", ROTOR_SPEED)),
     FreeParam("com", "centre-of-mass offset: the roll joint's child bodies moved down "
               "(the Hover: body assembly pos z = -offset)", "m", False,
               nominal=lambda r: _arr(0.0), bounds=lambda r: (_arr(-0.05), _arr(0.05)),
@@ -203,16 +229,22 @@ CATALOGUE: dict[str, FreeParam] = {p.key: p for p in (
               "kg m^2", True,
               nominal=lambda r: np.zeros(3),
               bounds=lambda r: (-0.5 * _inertia(r), _inertia(r)),
-              ref=lambda r: 0.1 * _inertia(r), apply=_set_joint("armature", None), prior=0.1),
+              ref=lambda r: 0.1 * _inertia(r), apply=_set_joint("armature", None), prior=0.1,
+              kinds=("voltage", ROTOR_SPEED)),
+    _aero_param("b", "thrust coefficient b (gear z of every aero actuator: thrust "
+                "b Omega^2)", "N s^2", 2),
+    _aero_param("d", "drag coefficient d (|gear rz| of every aero actuator, sign kept: "
+                "drag torque d Omega^2)", "N m s^2", 5),
 )}
 
 assert tuple(CATALOGUE) == PARAM_KEYS and set(DEFAULT_PARAMS) <= set(PARAM_KEYS)
 
 
-def parse_params(text: str | None) -> tuple[str, ...]:
-    """``--params`` (comma-separated keys of :data:`CATALOGUE`) as keys, checked."""
+def parse_params(text: str | None, kind: str = "voltage") -> tuple[str, ...]:
+    """``--params`` (comma-separated keys of :data:`CATALOGUE`) as keys, checked against a
+    rig of input ``kind``."""
     if text is None:
-        return DEFAULT_PARAMS
+        return DEFAULT_PARAMS if kind != ROTOR_SPEED else DEFAULT_PARAMS_ROTOR
     keys = [k.strip() for k in text.split(",") if k.strip()]
     if not keys:
         raise QuadrigError(f"--params {text!r} names no parameter (known: "
@@ -223,6 +255,9 @@ def parse_params(text: str | None) -> tuple[str, ...]:
                                f"{', '.join(CATALOGUE)})")
         if keys.count(k) > 1:
             raise QuadrigError(f"--params names {k!r} twice")
+        if kind not in CATALOGUE[k].kinds:
+            raise QuadrigError(f"--params: {k!r} is not a parameter of a {kind} rig (its "
+                               f"parameters: {', '.join(p.key for p in CATALOGUE.values() if kind in p.kinds)})")
     return tuple(keys)
 
 
@@ -418,6 +453,105 @@ def filter_states(segs: Segments, tau: float) -> np.ndarray:
     return act[segs.start]
 
 
+# ------------------------------------------------------------------------ rotor-speed rigs
+
+@dataclass(frozen=True)
+class _RotorParams:
+    """What the fit reads of a rotor-speed rig, in the names of a voltage rig's params."""
+
+    joints: tuple[str, ...]
+    damping: tuple[float, ...]
+    frictionloss: tuple[float, ...]
+    inertia: tuple[float, ...]
+    ranges: list[tuple[float, float] | None]
+    counts_per_rev: tuple[int, ...]
+    motor_lag_s: float = 0.0
+
+
+class RotorFitRig:
+    """A rotor-speed rig (:class:`quadrig_mj.plant.model.Rig`, ``rig``) seen by the fit with a
+    voltage rig's names: angle addresses in state order, the motors as its actuators, the
+    keyframe, and :class:`_RotorParams` read back from the compiled model. Its segments are
+    rolled out with the rotor law (:func:`rotor_rollout`)."""
+
+    def __init__(self, desc: RigDescription, rig: Any) -> None:
+        if rig.motor_lag:
+            raise QuadrigError(f"rig {desc.name}: the fit does not model a rotor-speed rig's "
+                               "motor lag")
+        m = rig.model
+        self.description, self.rig, self.model = desc, rig, m
+        self.joint = np.array([rig.angle_joint[desc.joints[r]] for r in desc.state])
+        self.qpos, self.dof = rig.angle_qpos, rig.angle_dof
+        self.actuator = rig.motor
+        self.key = _key_id(m, desc)
+        lim = m.jnt_limited[self.joint]
+        self.params = _RotorParams(
+            joints=tuple(desc.joints[r] for r in desc.state),
+            damping=tuple(float(x) for x in m.dof_damping[self.dof]),
+            frictionloss=tuple(float(x) for x in m.dof_frictionloss[self.dof]),
+            inertia=(rig.params.Ix_eff, rig.params.Iy_eff, rig.params.Iz_eff),
+            ranges=[(float(m.jnt_range[j, 0]), float(m.jnt_range[j, 1])) if lim[i] else None
+                    for i, j in enumerate(self.joint)],
+            counts_per_rev=tuple(c for c, _ in encoders_in_state_order(desc)))
+
+
+def _key_id(m: mujoco.MjModel, desc: RigDescription) -> int:
+    k = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_KEY, desc.keyframe)
+    if k < 0:
+        raise QuadrigError(f"rig {desc.name}: no keyframe {desc.keyframe!r}")
+    return k
+
+
+def load_fit_rig(rig_ref: str | os.PathLike[str],
+                 edit: Callable[[mujoco.MjSpec], None] | None = None) -> Any:
+    """The rig folder ``rig_ref`` as the fit sees it: a :class:`VoltageRig`, or a
+    :class:`RotorFitRig` of a rotor-speed rig."""
+    desc = read_description(rig_ref)
+    rig = load_rig_folder(rig_ref, edit=edit)
+    return RotorFitRig(desc, rig) if desc.kind == ROTOR_SPEED else rig
+
+
+def rotor_rollout(model: mujoco.MjModel, rig: RotorFitRig, segs: "Segments",
+                  q0: np.ndarray, v0: np.ndarray, data: mujoco.MjData) -> np.ndarray:
+    """(S, n k, n_state) the full-physics states of ``model`` over every segment from
+    ``q0, v0`` (S, 3), stepped by the rotor law one logged sample at a time: the speed
+    servos get the clipped logged command with the drag feed-forward of ``model``'s own d
+    (:func:`quadrig_mj.plant.rotor.motor_ctrl`), then the compiled control-period kernel
+    (:func:`quadrig_mj.sim.wholerun.physics_sample`: aero ctrl Omega^2 of the actual
+    propeller speeds, then ``mj_step``, ``k`` times). The propellers start at the command of
+    the sample before the segment (the servo follows a command within a physics step).
+    Only the rows after each sample's last physics step are filled in (the others repeat
+    them): that is all the fit reads."""
+    from quadrig_mj.plant.model import Rig
+    from quadrig_mj.plant.rotor import motor_ctrl
+    from quadrig_mj.sim import wholerun
+
+    r = Rig(model, rig.rig.path, rig.rig.xml)  # model's own b, d, kv, read back
+    ff = r.params.d / r.params.kv
+    iprop = np.ascontiguousarray(r.prop_dof, dtype=np.int64)
+    iaero = np.ascontiguousarray(r.aero, dtype=np.int64)
+    intact = np.ones(len(iaero))
+    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    nstate = mujoco.mj_stateSize(model, spec)
+    out = np.empty((len(segs), segs.n * segs.k, nstate))
+    row = np.empty(nstate)
+    d = data
+    for s, i0 in enumerate(segs.start):
+        mujoco.mj_resetDataKeyframe(model, d, rig.key)
+        d.qpos[rig.qpos] = q0[s]
+        d.qvel[rig.dof] = v0[s]
+        d.qvel[r.prop_dof] = segs.inputs[max(int(i0) - 1, 0)]
+        d.time = float(segs.log.t[i0])
+        servo = motor_ctrl(segs.inputs[i0:i0 + segs.n], ff)
+        for j in range(segs.n):
+            d.ctrl[r.motor] = servo[j]
+            wholerun.physics_sample(model._address, d._address, d.qvel, d.ctrl, iprop, iaero,
+                                    intact, segs.k)
+            mujoco.mj_getState(model, d, row, spec)
+            out[s, j * segs.k:(j + 1) * segs.k] = row
+    return out
+
+
 # ------------------------------------------------------------------------ rollouts
 
 def _full_state(model: mujoco.MjModel, rig: VoltageRig, q: np.ndarray, v: np.ndarray,
@@ -451,12 +585,15 @@ def rollout(model: mujoco.MjModel, rig: VoltageRig, segs: Segments, tau: float
     initial state (motor-lag filter at ``tau``)."""
     import mujoco.rollout as mj_rollout
 
+    rows = np.arange(1, segs.n + 1) * segs.k - 1
+    if isinstance(rig, RotorFitRig):
+        state = rotor_rollout(model, rig, segs, segs.q0, segs.v0, mujoco.MjData(model))
+        return state[:, rows][:, :, 1 + rig.qpos]
     acts = filter_states(segs, tau) if model.na else None
     x0 = np.stack([_full_state(model, rig, segs.q0[s], segs.v0[s],
                                None if acts is None else acts[s]) for s in range(len(segs))])
     datas = [mujoco.MjData(model) for _ in range(_threads())]
     state, _ = mj_rollout.rollout(model, datas, x0, segs.ctrl[:, :-1])
-    rows = np.arange(1, segs.n + 1) * segs.k - 1
     return state[:, rows][:, :, 1 + rig.qpos]
 
 
@@ -610,14 +747,14 @@ def fit(rig_ref: str | os.PathLike[str], log: Log, keys: Sequence[str] = DEFAULT
                    {k: np.array(v) for k, v in values.items()})
     sysid = require_sysid()
     desc = read_description(rig_ref)
-    if desc.kind != "voltage":
-        raise QuadrigError(f"quadrig fit: rig {desc.name} has input kind {desc.kind!r}; the "
-                           "fit handles voltage rigs (a rotor-speed rig's thrust b Omega^2 is "
-                           "computed from the propeller speed by quadrig's rotor law every "
-                           "physics step, which mujoco.sysid's open-loop rollout cannot call)")
-    rig0 = load_rig_folder(rig_ref)
+    rig0 = load_fit_rig(rig_ref)
     keys = tuple(keys)
+    for k in keys:
+        if desc.kind not in CATALOGUE[k].kinds:
+            raise QuadrigError(f"quadrig fit: {k!r} is not a parameter of rig {desc.name} "
+                               f"(a {desc.kind} rig)")
     free = [CATALOGUE[k] for k in keys]
+    rotor = isinstance(rig0, RotorFitRig)
     segs = make_segments(log, rig0, horizon_s)
     if _states is not None:
         segs = replace(segs, q0=_states[0], v0=_states[1])
@@ -650,9 +787,13 @@ def fit(rig_ref: str | os.PathLike[str], log: Log, keys: Sequence[str] = DEFAULT
     acts0 = filter_states(segs, tau_of(pdict)) if model0.na else None
     initial = [_full_state(model0, rig0, segs.q0[s], segs.v0[s],
                            None if acts0 is None else acts0[s]) for s in range(len(segs))]
+    ctrl = segs.ctrl
+    if model0.nu != ctrl.shape[2]:  # a rotor-speed rig: its aero actuators (rotor_rollout)
+        ctrl = np.zeros(ctrl.shape[:2] + (model0.nu,))
+        ctrl[:, :, rig0.actuator] = segs.ctrl
     ms = sysid.ModelSequences(
         desc.name, base, [f"segment {s}" for s in range(len(segs))], initial,
-        [sysid.TimeSeries(t_sim[s], segs.ctrl[s]) for s in range(len(segs))],
+        [sysid.TimeSeries(t_sim[s], ctrl[s]) for s in range(len(segs))],
         [sysid.TimeSeries(segs.times[s], segs.measured[s], names) for s in range(len(segs))],
         allow_missing_sensors=True)
     cols = rig0.qpos
@@ -662,6 +803,20 @@ def fit(rig_ref: str | os.PathLike[str], log: Log, keys: Sequence[str] = DEFAULT
                        initial_states: Sequence[np.ndarray], param_dicts: Sequence[Any],
                        **mappings: Any) -> Any:
         n_chunks = len(segs)
+        if rotor:  # the rotor law, per logged sample (rotor_rollout), each candidate's model
+            from mujoco.sysid._src.trajectory import arrays2traj, timeseries2array
+
+            control, control_times = timeseries2array(control_signal)
+            x0 = np.stack([np.asarray(s) for s in initial_states])
+            state = np.concatenate([rotor_rollout(
+                models[c * n_chunks], rig0, segs, x0[c * n_chunks:(c + 1) * n_chunks,
+                                                     1 + rig0.qpos],
+                x0[c * n_chunks:(c + 1) * n_chunks, 1 + models[0].nq + rig0.dof], datas[0])
+                for c in range(len(param_dicts))])
+            sensordata = np.zeros(state.shape[:2] + (models[0].nsensordata,))
+            return arrays2traj(models, x0, control, control_times, state, sensordata,
+                               mappings["rollout_signal_mapping"],
+                               mappings["rollout_state_mapping"], mappings["ctrl_mapping"])
         states = [np.array(s) for s in initial_states]
         if models[0].na:
             for c, pd in enumerate(param_dicts):
@@ -762,7 +917,7 @@ def fit(rig_ref: str | os.PathLike[str], log: Log, keys: Sequence[str] = DEFAULT
         _edit_all(fitted_phys, rig0)(spec)
         captured.append(spec)
 
-    fitted = load_rig_folder(rig_ref, edit=edit)
+    fitted = load_fit_rig(rig_ref, edit=edit)
     # The figures: segments of the fit's length, each predicted from its past (--check's
     # method), by the unfitted and the fitted rig.
     plot_segs, sim_before = predicted_segments(rig0, log, horizon_s)

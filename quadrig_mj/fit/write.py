@@ -17,7 +17,7 @@ import mujoco
 import numpy as np
 
 from quadrig_mj.errors import QuadrigError
-from quadrig_mj.fit.core import CATALOGUE, FitResult
+from quadrig_mj.fit.core import CATALOGUE, FitResult, RotorFitRig
 from quadrig_mj.outputs import check_output, open_regular, write_output
 from quadrig_mj.plant.rigdesc import RIG_FILE, RigDescription
 
@@ -160,17 +160,29 @@ def report_markdown(res: FitResult, rig_text: str, log_text: str, command: str) 
            "", "![angles](fit_angles.png)", "", "![residuals](fit_residuals.png)", "",
            "## The fitted rig, read back by the loader", "",
            "| quantity | unfitted | fitted |", "|---|---|---|",
-           f"| Kf [N/V] | {p0.Kf:.6g} | {p1.Kf:.6g} |",
-           f"| Kt [N m/V] | {p0.Kt:.6g} | {p1.Kt:.6g} |",
-           f"| motor lag [s] | {p0.motor_lag_s:.6g} | {p1.motor_lag_s:.6g} |",
-           f"| damping [N m s/rad] | {_tuple(p0.damping)} | {_tuple(p1.damping)} |",
-           f"| friction [N m] | {_tuple(p0.frictionloss)} | {_tuple(p1.frictionloss)} |",
-           f"| centre of mass below pivot [m] | {p0.com_below_pivot_m:.6g} | "
-           f"{p1.com_below_pivot_m:.6g} |",
-           f"| inertia [kg m^2] | {_tuple(p0.inertia)} | {_tuple(p1.inertia)} |", "",
+           *_readback_rows(res.nominal_rig, res.rig), "",
            f"Use it as a rig: `--rig {{this folder}}` (it loads with "
            f"`quadrig_mj.plant.rigdesc.load_rig_folder`).", ""]
     return "\n".join(md)
+
+
+def _readback_rows(r0: Any, r1: Any) -> list[str]:
+    """The table rows of the unfitted and fitted rigs' read-back parameters."""
+    p0, p1 = r0.params, r1.params
+    if isinstance(r0, RotorFitRig):  # a rotor-speed rig: its aero coefficients
+        rows = [f"| b [N s^2] | {r0.rig.params.b:.6g} | {r1.rig.params.b:.6g} |",
+                f"| d [N m s^2] | {r0.rig.params.d:.6g} | {r1.rig.params.d:.6g} |"]
+    else:
+        rows = [f"| Kf [N/V] | {p0.Kf:.6g} | {p1.Kf:.6g} |",
+                f"| Kt [N m/V] | {p0.Kt:.6g} | {p1.Kt:.6g} |",
+                f"| motor lag [s] | {p0.motor_lag_s:.6g} | {p1.motor_lag_s:.6g} |"]
+    rows += [f"| damping [N m s/rad] | {_tuple(p0.damping)} | {_tuple(p1.damping)} |",
+             f"| friction [N m] | {_tuple(p0.frictionloss)} | {_tuple(p1.frictionloss)} |"]
+    if not isinstance(r0, RotorFitRig):
+        rows.append(f"| centre of mass below pivot [m] | {p0.com_below_pivot_m:.6g} | "
+                    f"{p1.com_below_pivot_m:.6g} |")
+    rows.append(f"| inertia [kg m^2] | {_tuple(p0.inertia)} | {_tuple(p1.inertia)} |")
+    return rows
 
 
 def _tuple(v: Sequence[float]) -> str:
