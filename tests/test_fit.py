@@ -322,11 +322,14 @@ def test_a_hover_recording_is_fitted(tmp_path: Path) -> None:
 
 @pytest.mark.slow
 def test_every_parameter_at_once_on_a_clean_log_with_friction() -> None:
-    """All seven (friction and the inertias with their prior too): 13 values, ~15 s."""
+    """All seven of a voltage rig (friction and the inertias with their prior too): 13
+    values, ~15 s."""
     truth = dataclasses.replace(TRUTH, friction=(0.002, 0.002, 0.002))
     log = closed_loop_log(truth, duration_s=6.0, quantize=False)
-    res = core.fit("hover", log, PARAM_KEYS)
-    keys = tuple(k for k in PARAM_KEYS if k != "inertia")
+    voltage = tuple(k for k in PARAM_KEYS if "voltage" in core.CATALOGUE[k].kinds)
+    assert len(voltage) == 7
+    res = core.fit("hover", log, voltage)
+    keys = tuple(k for k in voltage if k != "inertia")
     ratio = _within(res, truth, keys)
     assert max(ratio.values()) < 1.0, ratio
     # the inertias: the truth's are the unfitted rig's (armature 0) -> within intervals

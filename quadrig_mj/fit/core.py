@@ -1,4 +1,4 @@
-r"""Fit a voltage rig's free parameters to a log, and check a rig's prediction error.
+r"""Fit a rig's free parameters to a log, and check a rig's prediction error.
 
 The method (``docs/fit.md``): the log's span is cut into short segments (0.3 s by
 default). Each segment is simulated by MuJoCo (``mujoco.sysid``'s rollout) from the
@@ -11,7 +11,9 @@ measured, so neither is differenced: a cubic fitted to the angles within
 small error left in them -- an offset and a drift in each angle, to first order -- is
 projected out of each segment's residual (variable projection: the residual keeps only
 what no initial angle and rate could explain). A motor lag's filter state at a segment's
-start is the logged commands filtered with the candidate time constant.
+start is the logged commands filtered with the candidate time constant. A rotor-speed
+rig's segments (the seed's) are stepped with the rotor law instead, one logged sample at a
+time by the compiled control-period kernel (:func:`rotor_rollout`).
 
 ``mujoco.sysid`` does the rest: the candidate parameters are :class:`mujoco.sysid.Parameter`
 objects that edit the rig's ``MjSpec``, ``ModelSequences`` holds the segments,
@@ -726,7 +728,8 @@ def fit(rig_ref: str | os.PathLike[str], log: Log, keys: Sequence[str] = DEFAULT
         holdout: dict[str, Log] | None = None, rounds: int = 2,
         _states: tuple[np.ndarray, np.ndarray] | None = None,
         _from: dict[str, np.ndarray] | None = None) -> FitResult:
-    """Fit the parameters ``keys`` of rig ``rig_ref`` (a voltage rig) to ``log``.
+    """Fit the parameters ``keys`` of rig ``rig_ref`` to ``log`` (each key a parameter of
+    the rig's input kind, :attr:`FreeParam.kinds`).
 
     ``holdout``: further logs (by label) on which the prediction error before and after
     is measured as well (:attr:`FitResult.predictions`; ``"fit span"`` is always there).
