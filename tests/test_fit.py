@@ -246,8 +246,10 @@ def test_quadrig_fit_refuses_bad_options_in_one_line(tmp_path: Path, clean_log: 
     csv.write_text(write_csv(clean_log))
     for argv, message in (
             (["fit", str(csv), "--rig", "hover"], "-o FOLDER is required"),
+            (["fit", str(csv), "--rig", "hover", "-o", str(tmp_path / "x"), "--params", "bb"],
+             "unknown parameter 'bb'"),
             (["fit", str(csv), "--rig", "hover", "-o", str(tmp_path / "x"), "--params", "b"],
-             "unknown parameter 'b'"),
+             "'b' is not a parameter of a voltage rig"),
             (["fit", "--check", str(csv), "--rig", "hover", "-o", str(tmp_path / "x")],
              "takes no -o"),
             (["fit", str(csv), "--rig", "nosuchrig", "-o", str(tmp_path / "x")],
@@ -293,7 +295,7 @@ def test_a_seed_recording_is_read_as_a_log_by_role(tmp_path: Path) -> None:
     np.testing.assert_array_equal(log.t, rec.t_cmd)
     with pytest.raises(QuadrigError, match="rig hover is a voltage rig"):
         read_log(out, HOVER)
-    with pytest.raises(QuadrigError, match="input kind 'rotor-speed'"):
+    with pytest.raises(QuadrigError, match="'Kf' is not a parameter of rig seed"):
         core.fit("seed", log, ("Kf",))
 
 
@@ -320,11 +322,14 @@ def test_a_hover_recording_is_fitted(tmp_path: Path) -> None:
 
 @pytest.mark.slow
 def test_every_parameter_at_once_on_a_clean_log_with_friction() -> None:
-    """All seven (friction and the inertias with their prior too): 13 values, ~15 s."""
+    """All seven of a voltage rig (friction and the inertias with their prior too): 13
+    values, ~15 s."""
     truth = dataclasses.replace(TRUTH, friction=(0.002, 0.002, 0.002))
     log = closed_loop_log(truth, duration_s=6.0, quantize=False)
-    res = core.fit("hover", log, PARAM_KEYS)
-    keys = tuple(k for k in PARAM_KEYS if k != "inertia")
+    voltage = tuple(k for k in PARAM_KEYS if "voltage" in core.CATALOGUE[k].kinds)
+    assert len(voltage) == 7
+    res = core.fit("hover", log, voltage)
+    keys = tuple(k for k in voltage if k != "inertia")
     ratio = _within(res, truth, keys)
     assert max(ratio.values()) < 1.0, ratio
     # the inertias: the truth's are the unfitted rig's (armature 0) -> within intervals
