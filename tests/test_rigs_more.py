@@ -170,3 +170,13 @@ def test_a_seeded_hover_episode_is_deterministic() -> None:
 
     a, b, c = episode(3), episode(3), episode(4)
     assert len(a) == 10 + 20 * 11 and np.array_equal(a, b) and not np.array_equal(a, c)
+
+
+def test_compare_rig_seed_is_todays_compare(tmp_path: Path) -> None:
+    args = ("compare", "--scenario", "nominal", "--controllers", "lqr", "--no-record",
+            "--json")
+    a, b = quadrig(tmp_path, *args), quadrig(tmp_path, *args, "--rig", "seed")
+    assert a.returncode == b.returncode == 0, a.stderr + b.stderr
+    assert a.stdout == b.stdout and json.loads(a.stdout)["scenarios"]["nominal"]["lqr"]
+    bad = quadrig(tmp_path, "compare", "--rig", "hover", "--controllers", "nope")
+    assert bad.returncode == 2 and "unknown controller 'nope'" in bad.stderr

@@ -61,16 +61,14 @@ def run(args: argparse.Namespace, rig: str, mc: int) -> int:
     from quadrig_mj.outputs import write_output
     from quadrig_mj.report import scoreboard as sb
     from quadrig_mj.studies import robustness as rb
-    import quadrig_controllers as qc
 
     t0 = time.perf_counter()
     specs, refused = rig_scenarios(rig)
     first = specs[0]
     sc = first.scenario
-    names = (list(qc.names_for(sc.input_kind)) if args.controllers == "all"
-             else [c.strip() for c in args.controllers.split(",") if c.strip()])
-    for c in names:
-        qc.resolve(c)
+    from quadrig_mj.cli.cmd_sweep import controller_list
+
+    names = controller_list(args.controllers, kind=sc.input_kind)
     out_dir = args.out_dir if args.out_dir is not None else Path("compare")
     from quadrig_mj.cli.recording import check_writable_dir
     check_writable_dir(out_dir, "--out-dir")
