@@ -118,12 +118,16 @@ def test_tune_shows_a_bar_of_its_budget_on_a_terminal_only(tmp_path):
 
 
 def test_robust_tune_bar_total_is_the_runs_of_a_full_search():
-    """The shipped lqr entry ran every generation with no repeated candidate: its run
-    count is the bar's total."""
+    """The shipped lqr entry ran every generation of its budget with no repeated
+    candidate: its run count is the bar's total (the most runs a search of that many
+    generations can take)."""
+    import dataclasses
+
     from quadrig_mj.cli.cmd_tune import _robust_runs
     from quadrig_mj.studies import robust, tuning
 
     entry = tuning.read_tuned_raw(robust.ROBUST_PATH)["lqr"]
-    settings = robust.default_robust_settings("lqr")
+    settings = dataclasses.replace(robust.default_robust_settings("lqr"),
+                                   generations=entry["search"]["generations"])
     assert entry["candidates"] == 1 + settings.generations * 8  # cma's popsize for 4 gains
     assert _robust_runs("lqr", settings) == entry["runs"]

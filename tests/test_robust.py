@@ -9,7 +9,7 @@ import pytest
 
 from quadrig_mj.errors import QuadrigError
 from quadrig_mj.studies import robust
-from quadrig_mj.studies.robustness import SetSummary, summarize
+from quadrig_mj.studies.robustness import START_HORIZON_S, SetSummary, summarize
 from quadrig_mj.studies.tuning import read_tuned_raw, tuned_params
 
 # A cheap problem: small starts, 3 s, two Monte-Carlo plants and the uncertain plant.
@@ -27,7 +27,12 @@ def test_case_sets_are_seeded_and_span_the_start_box():
     lim = robust.START_BOUNDS
     for c in a:
         assert all(abs(x) <= m + 1e-12 for x, m in zip(c.scenario.initial_angles_rad, lim))
-        assert c.scenario.duration_s == cs.duration_s
+        # the goals' horizons: a fault scenario's own (10 s), 30 s from a start
+        if c.tag in cs.faults:
+            assert c.scenario.duration_s == robust.load_scenario(c.tag).scenario.duration_s
+            assert c.scenario.duration_s == 10.0
+        else:
+            assert c.scenario.duration_s == cs.duration_s == START_HORIZON_S == 30.0
     corners = [c.scenario.initial_angles_rad for c in a if c.tag.startswith("corner")]
     assert corners == robust.corners()[:4]
     assert len(set(robust.corners())) == 8 and (0.68, 0.68, 3.0) in robust.corners()
@@ -93,6 +98,46 @@ def test_tuner_keeps_the_zero_failure_constraint():
     assert again.params == r.params and again.design == r.design
 
 
+def _bowl_runner(best: dict[str, float]):
+    """A runner whose runs all pass with ITSE a smooth bowl in the log-gains, least at
+    ``best`` (1.0 there): cheap and exact, for the search's own logic."""
+    def run(jobs):
+        rows = []
+        for j in jobs:
+            cfg = dict(j.config)
+            d = sum(math.log10(cfg[k] / v) ** 2 for k, v in best.items())
+            rows.append({"status": "ok", "itse": 1.0 + d, "max_final_error_rad": 0.0,
+                         "case": dict(j.tags)["case"]})
+        return rows
+    return run
+
+
+def test_a_tiny_tuning_stops_on_a_cma_criterion_not_the_cap():
+    best = {"q_angle": 3.0e4, "q_yaw": 2.0e3, "q_rate": 0.05, "q_yaw_rate": 0.02,
+            "q_integral": 5.0e3}
+    start = {"q_angle": 1.0e4, "q_yaw": 1.0e4, "q_rate": 1.0, "q_yaw_rate": 1.0,
+             "q_integral": 1.0e2}
+    one = dataclasses.replace(SMALL, plants=1, uncertain=False)
+    settings = robust.RobustSettings(popsize=6, seed=3, design=one, validation=one)
+    assert settings.generations == robust.GENERATION_CAP
+    r = robust.tune_robust("lqr", start, settings, runner=_bowl_runner(best))
+    stop = dict(r.stopped_by)
+    assert r.converged and robust.CAP_STOP not in stop
+    assert set(stop) & {"tolfun", "tolx", "tolflatfitness"}, stop
+    assert len(r.generations) < settings.generations
+    assert r.evaluations == 6 * len(r.generations)
+    # it converged where the bowl is least (to the rounding and tolfun)
+    assert robust.score(r.design) - 1.0 < 10 * robust.TOLFUN
+    e = robust.entry(r)
+    assert e["stopped_by"] == stop and e["converged"] is True
+    assert e["generations_run"] == len(r.generations) and e["evaluations"] == r.evaluations
+    # the same search with a cap of 3 generations: stopped by the cap, and says so
+    capped = robust.tune_robust("lqr", start, dataclasses.replace(settings, generations=3),
+                                runner=_bowl_runner(best))
+    assert dict(capped.stopped_by) == {robust.CAP_STOP: 3} and not capped.converged
+    assert "NOT a CMA-ES stopping criterion" in capped.stop_text()
+
+
 def test_entry_round_trips_through_the_gains_file(tmp_path):
     s = summarize([{"status": "ok", "itse": 0.5, "max_final_error_rad": 0.001},
                    {"status": "limit-hit", "itse": 0.1, "max_final_error_rad": 3.0}])
@@ -100,12 +145,14 @@ def test_entry_round_trips_through_the_gains_file(tmp_path):
         controller="lqr", params={"integral": True, "q_angle": 123.4}, design=s,
         validation=s, start_params={"integral": True, "q_angle": 1.0}, start_design=s,
         generations=(robust.Generation(0, 2e6, 1e6 + 0.5, 1, (2e6, 1e6 + 0.5)),),
-        candidates=3, runs=6, wall_s=1.25, settings=robust.RobustSettings())
+        candidates=3, runs=6, wall_s=1.25, settings=robust.RobustSettings(),
+        stopped_by=(("tolfun", 1e-3),), evaluations=2)
     path = tmp_path / "robust.toml"
     robust.write_robust({"lqr": res}, path)
     assert tuned_params("lqr", path) == {"integral": True, "q_angle": 123.4}
     stored = read_tuned_raw(path)["lqr"]
     assert stored["design"]["failures"] == 1 and stored["design"]["reasons"] == "limit-hit: 1"
+    assert stored["stopped_by"] == {"tolfun": 1e-3} and stored["evaluations"] == 2
     assert robust.same_entry(stored, robust.entry(res))
     assert not robust.same_entry(stored, robust.entry(dataclasses.replace(res, runs=7)))
     assert robust.same_entry(stored, robust.entry(dataclasses.replace(res, wall_s=9.0)))
@@ -172,3 +219,14 @@ def test_only_the_shipped_file_claims_to_be_the_robust_set():
     assert head.startswith("# The `robust` gain set: the default of every command")
     assert robust.is_shipped(robust.ROBUST_PATH) and not robust.is_shipped("robust.toml")
     assert "default of every command" not in robust.USER_ROBUST_HEADER
+
+
+def test_realistic_starts_run_on_the_realistic_rig_as_the_goals_do():
+    cs = robust.CaseSet(realistic_starts=((0.68, 0.0, -3.0),))
+    (c,) = [c for c in robust.cases(cs) if c.tag.startswith("realistic-start")]
+    goal = robust.load_scenario("realistic").scenario
+    assert c.scenario.initial_angles_rad == (0.68, 0.0, -3.0)
+    assert c.scenario.seed == goal.seed and c.scenario.motor_lag and c.plant is None
+    assert c.scenario.duration_s == START_HORIZON_S
+    with pytest.raises(QuadrigError, match="realistic start"):
+        robust.CaseSet(realistic_starts=((0.1, 0.2),))

@@ -67,7 +67,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "objective; robust: least 90th-percentile ITSE over the design set with "
                    "zero failures (writes ./robust.toml unless --out)")
     p.add_argument("--generations", type=int, default=None, metavar="G",
-                   help="robust: CMA-ES generations (default 12)")
+                   help="robust: safety cap on CMA-ES generations (default 200); the search "
+                   "stops on CMA-ES's own criterion (tolfun 1e-3 on the score, tolx 1e-4, "
+                   "flat fitness, stagnation; docs/robust-tuning.md), and says so if the "
+                   "cap ended it instead; 0: evaluate the start alone")
     p.add_argument("--popsize", type=int, default=None, metavar="P",
                    help="robust: candidates per generation (default: cma's, 4 + 3 ln(dim))")
     p.add_argument("--seed", type=int, default=None, metavar="S",
@@ -242,8 +245,9 @@ DEFAULT_ROBUST_OUT = Path("robust.toml")
 
 
 def _robust_runs(name: str, settings: Any) -> int:
-    """Runs a robust search of ``settings`` takes at most: the start and every generation's
-    candidates on the design set, then the result on the validation set."""
+    """Runs a robust search of ``settings`` takes at most (up to its safety cap on
+    generations; it usually stops earlier, on CMA-ES's own criterion): the start and every
+    generation's candidates on the design set, then the result on the validation set."""
     import math
 
     from quadrig_mj.studies import robust
@@ -329,6 +333,8 @@ def run_robust(args: argparse.Namespace) -> int:
         print(f"{name}: design {d.failures}/{d.runs} failures, p90 ITSE {d.itse_p90:.4g}; "
               f"validation {v.failures}/{v.runs} failures, p90 ITSE {v.itse_p90:.4g} "
               f"rad^2 s^2 ({r.candidates} candidates, {r.runs} runs, {r.wall_s:.0f} s wall)")
+        print(f"{name}: {len(r.generations)} generations, {r.evaluations} CMA-ES "
+              f"evaluations; stopped by {r.stop_text()}")
         print(f"{name}: " + ", ".join(f"{k} = {p!r}" for k, p in r.params.items()))
         if not r.feasible:
             print(f"{name}: INFEASIBLE: no candidate passed every design run; the best "

@@ -72,8 +72,8 @@ from quadrig_mj.sim.scenarios import load_scenario
 from quadrig_mj.studies.engine import run_sweep
 from quadrig_mj.studies.jobs import Job, PlantSpread, _seed_int, job_seeds
 from quadrig_mj.studies import tuning
-from quadrig_mj.studies.robustness import (TILT_BOUND_RAD, YAW_BOUND_RAD, SetSummary,
-                                           failure_reason, summarize)
+from quadrig_mj.studies.robustness import (START_HORIZON_S, TILT_BOUND_RAD, YAW_BOUND_RAD,
+                                           SetSummary, failure_reason, summarize)
 
 #: The percentile of the ITSE over the case set that the robust tuner minimizes.
 ROBUST_PERCENTILE = 90.0
@@ -98,7 +98,11 @@ class CaseSet:
     plants: int = 6
     realistic: int = 4
     sigma: float = 0.1
-    duration_s: float = 15.0
+    #: Horizon of the runs from a start (corners, plants, stress, uncertain, realistic)
+    #: [s]: the goals' horizon for the start grid (robustness.START_HORIZON_S).
+    duration_s: float = START_HORIZON_S
+    #: Horizon of the fault runs [s]; 0: each fault scenario's own (the goals' horizon).
+    fault_duration_s: float = 0.0
     corners: int = 4
     uncertain: bool = True
     faults: tuple[str, ...] = FAULT_CASES
@@ -106,6 +110,9 @@ class CaseSet:
     stress_sigmas: float = 2.0
     #: Bounds of the starts [rad] (the corners and the random starts).
     start_bounds: tuple[float, float, float] = START_BOUNDS
+    #: Starts at rest (phi, theta, psi) [rad] run on the ``realistic`` rig with its own
+    #: noise seed (the goals' start-grid conditions), e.g. starts a goal failed on.
+    realistic_starts: tuple[tuple[float, float, float], ...] = ()
 
     def __post_init__(self) -> None:
         b = self.start_bounds
@@ -121,6 +128,15 @@ class CaseSet:
         if not (isinstance(self.duration_s, (int, float)) and math.isfinite(self.duration_s)
                 and self.duration_s > 0):
             raise QuadrigError(f"case set: duration_s = {self.duration_s!r} must be > 0")
+        f = self.fault_duration_s
+        if not (isinstance(f, (int, float)) and math.isfinite(f) and f >= 0):
+            raise QuadrigError(f"case set: fault_duration_s = {f!r} must be >= 0 (0: the "
+                               "fault scenario's own)")
+        for x0 in self.realistic_starts:
+            if not (len(x0) == 3 and all(isinstance(v, (int, float)) and math.isfinite(v)
+                                         for v in x0)):
+                raise QuadrigError(f"case set: realistic start {x0!r} needs three angles "
+                                   "[rad]")
         if self.corners not in (0, 4, 8):
             raise QuadrigError(f"case set: corners = {self.corners!r} must be 0, 4 or 8")
         PlantSpread.uniform(self.sigma)  # checks sigma
@@ -155,9 +171,10 @@ def cases(cs: CaseSet) -> list[Case]:
     plant_seeds = iter(_seed_int(s) for s in seeds[2].spawn(cs.plants + cs.realistic))
     spread = PlantSpread.uniform(cs.sigma)
 
-    def scenario(builtin: str, **changes: Any) -> Scenario:
+    def scenario(builtin: str, duration_s: float = cs.duration_s, **changes: Any) -> Scenario:
         sc = load_scenario(builtin).scenario
-        return dataclasses.replace(sc, duration_s=float(cs.duration_s), **changes)
+        return dataclasses.replace(sc, duration_s=float(duration_s or sc.duration_s),
+                                   **changes)
 
     def start() -> tuple[float, float, float]:
         return _start(starts, cs.start_bounds)
@@ -185,8 +202,12 @@ def cases(cs: CaseSet) -> list[Case]:
                                  initial_angles_rad=start(),
                                  seed=int(noise.integers(0, 2**31))),
                         plant=spread, seed=next(plant_seeds)))
+    for i, x0 in enumerate(cs.realistic_starts):
+        out.append(Case(f"realistic-start{i}",
+                        scenario("realistic", name=f"realistic-start{i}",
+                                 initial_angles_rad=tuple(float(v) for v in x0))))
     for name in cs.faults:
-        out.append(Case(name, scenario(name)))
+        out.append(Case(name, scenario(name, cs.fault_duration_s)))
     return out
 
 
@@ -236,20 +257,49 @@ def evaluate_configs(controller: str, configs: Sequence[Mapping[str, Any]],
     return out
 
 
+#: CMA-ES's own stopping criteria (``es.stop()``; the search runs until one is met):
+#: ``tolfun`` -- the scores of the last generation and the best scores of the recent
+#: ones (cma's history, 10 + 30 dim / popsize generations) all lie within this many
+#: rad^2 s^2 (the p90 ITSE is 1-4 rad^2 s^2, so 1e-3 is 0.03-0.1 % of it, far below
+#: what a goal can tell apart; with a failure in the generation its range is >= 1e6, so
+#: this stops only among feasible candidates);
+#: ``tolx`` -- every coordinate's step below this in unit-cube coordinates (1e-4 of a
+#: log range of 2-4 decades is a 0.05-0.1 % change of a gain: the 4-significant-digit
+#: rounding's resolution);
+#: ``tolflatfitness`` -- this many generations in a row whose candidates all score the
+#: same (once the steps are below the rounding, candidates round to one configuration);
+#: ``tolstagnation`` (cma's default) -- no improvement of the median over many
+#: generations. Any other cma criterion (``tolconditioncov``, ``tolfacupx``, ...) counts
+#: too. ``generations`` is only a safety cap: a search it ends is reported as stopped by
+#: the cap (``generation-cap``), not as converged.
+TOLFUN = 1e-3
+TOLX = 1e-4
+TOLFLATFITNESS = 3
+#: The safety cap on generations (``quadrig tune --generations`` changes it).
+GENERATION_CAP = 200
+#: The ``stopped_by`` key of a search that the cap ended.
+CAP_STOP = "generation-cap"
+
+
 @dataclass(frozen=True)
 class RobustSettings:
-    """CMA-ES budget: ``generations`` of ``popsize`` candidates (0: cma's default,
-    4 + 3 ln(dim)), first step ``sigma0`` in unit-cube coordinates, the optimizer's
-    ``seed``; parameters rounded to ``significant_digits`` before they are run.
+    """CMA-ES search: generations of ``popsize`` candidates (0: cma's default,
+    4 + 3 ln(dim)) until CMA-ES's own stopping criterion (``tolfun``, ``tolx``,
+    ``tolflatfitness``, ...; :data:`TOLFUN`) or at most ``generations`` (a safety cap),
+    first step ``sigma0`` in unit-cube coordinates, the optimizer's ``seed``; parameters
+    rounded to ``significant_digits`` before they are run.
     ``start_from``: another controller whose entry in the robust gains file is the start
     (same parameter names; e.g. gain scheduling from LQR's weights) instead of the
     ``paper`` set; ``generations = 0`` evaluates the start alone (no search)."""
 
-    generations: int = 12
+    generations: int = GENERATION_CAP
     popsize: int = 0
     sigma0: float = 0.2
     seed: int = 1
     significant_digits: int = 4
+    tolfun: float = TOLFUN
+    tolx: float = TOLX
+    tolflatfitness: int = TOLFLATFITNESS
     start_from: str = ""
     #: Start values that replace the start set's (e.g. when the paper gains cannot work
     #: with the robust options), as (key, value) pairs.
@@ -265,6 +315,14 @@ class RobustSettings:
                 raise QuadrigError(f"robust tuning: {k} = {v!r} must be a whole number >= {lo}")
         if not (math.isfinite(self.sigma0) and 0 < self.sigma0 <= 0.5):
             raise QuadrigError(f"robust tuning: sigma0 = {self.sigma0!r} must be in (0, 0.5]")
+        for k in ("tolfun", "tolx"):
+            v = getattr(self, k)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                raise QuadrigError(f"robust tuning: {k} = {v!r} must be a number >= 0")
+        v = self.tolflatfitness
+        if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+            raise QuadrigError(f"robust tuning: tolflatfitness = {v!r} must be a whole "
+                               "number >= 1")
 
 
 #: Per-controller settings of ``quadrig tune --objective robust`` (the shipped set was made
@@ -276,18 +334,36 @@ class RobustSettings:
 #: starts from gentle hand-checked gains instead (tilt natural frequency 10 rad/s, damping
 #: 1, integral 100 < kp kd; yaw kp 3, kd 3.5, with the fixed yaw integral 1 < kp kd: no
 #: failure on the design set; yaw kp 0.3 or 10 reach the yaw stop from the corners).
+#: Issue 16's second round (horizons equal to the goals', runs to CMA-ES's own criterion):
+#: feedback linearization and sliding mode start from their first-round robust entries
+#: (tuned on 15 s horizons, stopped by their generation budgets), written out here so that
+#: the search does not depend on the file it rewrites, with a smaller first step (a local
+#: refinement), and their design sets add the starts on the realistic rig that the goals
+#: or a trial failed on: sliding mode's (0.68, -0.68, 1.5), 0.0109 rad off at 30 s, and
+#: its next worst (0.0, 0.68, -1.5), 0.0088 rad; for feedback linearization two corners
+#: next to the yaw stops (it ended 0.0113 rad off from a start near a stop).
+SMC_REALISTIC_STARTS = ((0.68, -0.68, 1.5), (0.0, 0.68, -1.5))
+FL_REALISTIC_STARTS = ((0.68, 0.68, 3.0), (0.68, -0.68, -3.0))
 DEFAULT_ROBUST_SETTINGS: dict[str, RobustSettings] = {
     # LQR's robust weights (and LQI), checked on gain scheduling's own design and
-    # validation runs; a search of its own would cost ~6x LQR's (measured: 20 Monte-Carlo
-    # plants in 24.7 s against 4.3 s), some 70 minutes on 2 cores.
+    # validation runs; a search of its own would cost ~5x LQR's (measured: one design-set
+    # candidate in 42 s against 9 s, issue 16).
     "gain-scheduled": RobustSettings(start_from="lqr", generations=0),
-    # 6 generations (not 12): with the feed-forward's Newton steps a run costs ~2x LQR's;
-    # first step 0.05 (not 0.2): with 0.2 (a factor ~6 on each gain) 16 of 20 design runs
+    # First step 0.05 (not 0.2): with 0.2 (a factor ~6 on each gain) 16 of 20 design runs
     # failed on the best candidate of the first generation, its feasible region is narrow.
-    "feedback-linearization": RobustSettings(generations=6, sigma0=0.05, start_values=(
-        ("kp_phi", 100.0), ("kd_phi", 20.0), ("ki_phi", 100.0),
-        ("kp_theta", 100.0), ("kd_theta", 20.0), ("ki_theta", 100.0),
-        ("kp_psi", 3.0), ("kd_psi", 3.5))),
+    # (The first round started from gentle hand-checked gains, kp 100, kd 20, ki 100 on
+    # the tilts and kp 3, kd 3.5 on yaw; its result is the start here.)
+    "feedback-linearization": RobustSettings(
+        sigma0=0.05, start_values=(
+            ("kp_phi", 35.81), ("kd_phi", 18.32), ("ki_phi", 220.6),
+            ("kp_theta", 58.31), ("kd_theta", 8.999), ("ki_theta", 62.9),
+            ("kp_psi", 4.011), ("kd_psi", 3.21)),
+        design=CaseSet(realistic_starts=FL_REALISTIC_STARTS)),
+    "sliding-mode": RobustSettings(
+        sigma0=0.1, start_values=(
+            ("alpha_phi", 39.05), ("alpha_theta", 4.374), ("alpha_psi", 3.375),
+            ("sta_l_phi", 3.666), ("sta_l_theta", 17.06), ("sta_l_psi", 10.72)),
+        design=CaseSet(realistic_starts=SMC_REALISTIC_STARTS)),
 }
 
 
@@ -297,7 +373,7 @@ DEFAULT_ROBUST_SETTINGS: dict[str, RobustSettings] = {
 #: realistic run (no corners, no faults; the full 15 s and start box: the shipped LQR
 #: fails the stress-kick plant in 8 s), started from the shipped robust gains where there
 #: are some; validated on twice as many plants.
-QUICK_CASES = CaseSet(plants=1, realistic=1, corners=0, faults=())
+QUICK_CASES = CaseSet(plants=1, realistic=1, corners=0, faults=(), duration_s=15.0)
 QUICK_ROBUST: dict[str, Any] = {
     "generations": 2, "popsize": 4, "design": QUICK_CASES,
     "validation": dataclasses.replace(QUICK_CASES, seed=VALIDATION_SEED, plants=2)}
@@ -349,6 +425,26 @@ class RobustResult:
     #: The design cases the result failed, one line each (``case: reason (final error)``);
     #: empty for a feasible result.
     failed_cases: tuple[str, ...] = ()
+    #: What ended the search: CMA-ES's ``es.stop()`` (criterion -> its value), or
+    #: ``{CAP_STOP: generations}`` when the safety cap did; empty with no search.
+    stopped_by: tuple[tuple[str, Any], ...] = ()
+    #: Candidates CMA-ES evaluated (``es.countevals``, repeats included; the start not).
+    evaluations: int = 0
+
+    @property
+    def converged(self) -> bool:
+        """Whether a CMA-ES criterion, not the safety cap, ended the search."""
+        return bool(self.stopped_by) and CAP_STOP not in dict(self.stopped_by)
+
+    def stop_text(self) -> str:
+        """What ended the search, for a person."""
+        stop = dict(self.stopped_by)
+        if not stop:
+            return "no search (the start alone)"
+        if CAP_STOP in stop:
+            return (f"the safety cap of {stop[CAP_STOP]} generations, NOT a CMA-ES stopping "
+                    "criterion (not converged)")
+        return "CMA-ES's " + ", ".join(f"{k} ({v!r})" for k, v in stop.items())
 
     @property
     def feasible(self) -> bool:
@@ -409,9 +505,10 @@ def tune_robust(controller: str, start: Mapping[str, Any] | None = None,
     if progress:
         progress(f"{controller}: start {s_start.failures}/{s_start.runs} failures, "
                  f"p90 ITSE {s_start.itse_p90:.4g} ({len(design_cases)} cases)")
+    # cma's own maxiter is set past the cap so that the cap is the tuner's, reported as such
     opts = {"seed": settings.seed, "bounds": [0.0, 1.0], "verbose": -9,
-            "maxiter": settings.generations, "tolx": 1e-4, "tolfun": 0.0,
-            "tolflatfitness": settings.generations}
+            "maxiter": settings.generations + 1, "tolx": settings.tolx,
+            "tolfun": settings.tolfun, "tolflatfitness": settings.tolflatfitness}
     if settings.popsize:
         opts["popsize"] = settings.popsize
     es = cma.CMAEvolutionStrategy(x0, settings.sigma0, opts) if settings.generations else None
@@ -427,9 +524,14 @@ def tune_robust(controller: str, start: Mapping[str, Any] | None = None,
         gens.append(Generation(len(gens), fs[j], best_f,
                                sum(s.failures == 0 for _, s in evals), tuple(fs)))
         if progress:
-            progress(f"{controller}: generation {len(gens)}/{settings.generations}: best "
-                     f"{_fmt(fs[j])}, best so far {_fmt(best_f)} "
-                     f"({runs[0]} runs, {time.perf_counter() - t0:.0f} s)")
+            progress(f"{controller}: generation {len(gens)} (cap {settings.generations}): "
+                     f"best {_fmt(fs[j])}, best so far {_fmt(best_f)}, step "
+                     f"{es.sigma:.3g} ({runs[0]} runs, {time.perf_counter() - t0:.0f} s)")
+    stopped_by: tuple[tuple[str, Any], ...] = ()
+    if es is not None:
+        stop = es.stop()
+        stopped_by = (tuple((str(k), _plain(v)) for k, v in stop.items()) if stop
+                      else ((CAP_STOP, settings.generations),))
     params = config(best_u)
     _, design = cache[tuple(sorted(params.items()))]
     failed_cases = failed[tuple(sorted(params.items()))]
@@ -440,7 +542,18 @@ def tune_robust(controller: str, start: Mapping[str, Any] | None = None,
                         validation=validation, start_params=config(x0), start_design=s_start,
                         generations=tuple(gens), candidates=len(cache), runs=runs[0],
                         wall_s=time.perf_counter() - t0, settings=settings,
-                        failed_cases=failed_cases)
+                        failed_cases=failed_cases, stopped_by=stopped_by,
+                        evaluations=int(es.countevals) if es is not None else 0)
+
+
+def _plain(v: Any) -> Any:
+    """A criterion's value from ``es.stop()`` as a plain TOML value."""
+    if isinstance(v, (bool, int, float, str)):
+        return v
+    try:
+        return [float(x) for x in v]
+    except TypeError:
+        return float(v) if isinstance(v, (np.floating, np.integer)) else str(v)
 
 
 def failed_case_lines(rows: Sequence[Mapping[str, Any]]) -> tuple[str, ...]:
@@ -487,16 +600,20 @@ def entry(r: RobustResult) -> dict[str, Any]:
         d = dataclasses.asdict(cs)
         d["faults"] = list(cs.faults)
         d["start_bounds"] = list(cs.start_bounds)
+        d["realistic_starts"] = [list(x) for x in cs.realistic_starts]
         return d
 
     search = {"optimizer": "cma-es", "generations": st.generations, "popsize": st.popsize,
               "sigma0": st.sigma0, "seed": st.seed,
-              "significant_digits": st.significant_digits, "start_from": st.start_from,
-              "start_values": dict(st.start_values)}
+              "significant_digits": st.significant_digits, "tolfun": st.tolfun,
+              "tolx": st.tolx, "tolflatfitness": st.tolflatfitness,
+              "start_from": st.start_from, "start_values": dict(st.start_values)}
     search.update({f"design_{k}": v for k, v in case_set(st.design).items()})
     search.update({f"validation_{k}": v for k, v in case_set(st.validation).items()})
     infeasible = {} if r.feasible else {"feasible": False}
     return {"objective": "robust", **infeasible, "percentile": ROBUST_PERCENTILE,
+            "generations_run": len(r.generations), "evaluations": r.evaluations,
+            "stopped_by": dict(r.stopped_by), "converged": r.converged,
             "candidates": r.candidates, "runs": r.runs, "wall_s": round(r.wall_s, 1),
             "history_best": [g.best for g in r.generations],
             "history_best_so_far": [g.best_so_far for g in r.generations],
@@ -524,7 +641,10 @@ ROBUST_HEADER = """\
 # CMA-ES. `params` are the controller's parameters; `design`, `validation` (a separate
 # set, other seeds) and `start` (the paper gains, clipped into the search box) summarize
 # the runs; `history_*`: per generation, the best score (failures * 1e6 + p90 ITSE), the
-# best so far, and how many candidates had no failure.
+# best so far, and how many candidates had no failure; `stopped_by`: the CMA-ES stopping
+# criterion that ended the search (`generation-cap` if the safety cap did: not converged),
+# `evaluations` the candidates CMA-ES evaluated. Entries without `stopped_by` predate it
+# (they stopped on their generation budget).
 """
 
 
@@ -537,7 +657,9 @@ USER_ROBUST_HEADER = """\
 # faults with zero failed runs as a hard constraint, searched by CMA-ES. `params` are the
 # controller's parameters; `design`, `validation` (a separate set, other seeds) and
 # `start` summarize the runs; `history_*`: per generation, the best score
-# (failures * 1e6 + p90 ITSE), the best so far, and how many candidates had no failure.
+# (failures * 1e6 + p90 ITSE), the best so far, and how many candidates had no failure;
+# `stopped_by`: the CMA-ES stopping criterion that ended the search (`generation-cap` if
+# the safety cap did: not converged), `evaluations` the candidates CMA-ES evaluated.
 """
 
 #: Added to a file's header while it holds an infeasible entry (``--allow-infeasible``).
