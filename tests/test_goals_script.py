@@ -71,5 +71,14 @@ def test_small_run_writes_goals_with_force(tmp_path):
     r = _run("--from-json", str(out), "--md", str(again), cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     assert again.read_text() == text
+    # a later file's controller and gain set replaces an earlier one's (a re-measurement)
+    later = json.loads(out.read_text())
+    later["mc"] = 7
+    (tmp_path / "later.json").write_text(json.dumps(later))
+    r = _run("--from-json", str(out), str(tmp_path / "later.json"), "--md",
+             str(tmp_path / "joined.md"), cwd=tmp_path)
+    joined = (tmp_path / "joined.md").read_text()
+    assert r.returncode == 0 and joined.count("## lqr (robust gains") == 1
+    assert "## lqr (robust gains; 7 Monte-Carlo plants" in joined
     r = _run("--from-json", str(md), "--md", str(tmp_path / "x.md"), cwd=tmp_path)
     assert r.returncode == 2 and str(md) in r.stderr and "Traceback" not in r.stderr
