@@ -38,8 +38,13 @@ on, each case a run at rest from a start inside ``|phi|, |theta| <= 0.68 rad``,
 
 Every random draw (plants, starts, noise seeds) comes from the set's ``seed``; the
 validation set is the same recipe with another seed (:data:`VALIDATION_SEED`), so the
-tuner never sees its plants, starts or noise. All runs have the set's horizon
-(``duration_s``).
+tuner never sees its plants, starts or noise. Horizons are the goals' (issue 16): runs
+from a start have ``duration_s`` (30 s, the goals' start grid), the fault runs their
+scenario's own (10 s) unless ``fault_duration_s`` is set. ``realistic_starts`` adds starts
+on the realistic rig with its own noise seed (the goals' conditions: starts they failed on).
+
+The search runs until CMA-ES's own stopping criterion (:data:`TOLFUN`), with a safety cap
+on generations that is reported as such (``stopped_by``).
 
 Search: CMA-ES (``cma``, Hansen's reference implementation: a kept, well-tested optimizer
 that needs no gradient, copes with the rugged objective and is deterministic given its
