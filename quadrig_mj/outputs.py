@@ -443,3 +443,21 @@ def open_regular(path: str | os.PathLike[str], what: str = "file") -> Any:
     if hasattr(os, "set_blocking"):
         os.set_blocking(fd, True)
     return os.fdopen(fd, "rb")
+
+
+def read_text(path: str | os.PathLike[str], what: str, limit: int, *, name: str | None = None,
+              utf8: str = "UTF-8") -> str:
+    """The text of ``path``, a regular file (:func:`open_regular`, refused as not ``what``)
+    of at most ``limit`` bytes, decoded as UTF-8. One-line errors name the file as ``name``
+    (default: the path): "NAME is longer than the limit of LIMIT bytes", "NAME is not
+    UTF8 (reason at byte k)"."""
+    label = str(path) if name is None else name
+    with open_regular(path, what) as f:
+        raw = f.read(limit + 1)
+    if len(raw) > limit:
+        raise QuadrigError(f"{label} is longer than the limit of {limit} bytes "
+                           "(quadrig_mj/limits.py)")
+    try:
+        return raw.decode()
+    except UnicodeDecodeError as e:
+        raise QuadrigError(f"{label} is not {utf8} ({e.reason} at byte {e.start})") from None

@@ -24,7 +24,7 @@ import numpy as np
 
 from quadrig_mj.errors import QuadrigError
 from quadrig_mj.limits import MAX_LOG_CSV_BYTES
-from quadrig_mj.outputs import open_regular
+from quadrig_mj.outputs import open_regular, read_text
 from quadrig_mj.plant.rigdesc import ANGLE_ROLES, RigDescription
 
 __all__ = ["Log", "csv_columns", "input_columns", "parse_window", "read_log", "write_csv"]
@@ -113,16 +113,7 @@ def read_log(path: str | os.PathLike[str], rig: RigDescription) -> Log:
 
 
 def _read_csv(p: Path, kind: str, actuators: tuple[str, ...]) -> Log:
-    with open_regular(p, "a CSV log") as f:
-        raw = f.read(MAX_LOG_CSV_BYTES + 1)
-    if len(raw) > MAX_LOG_CSV_BYTES:
-        raise QuadrigError(f"{p} is longer than the limit of {MAX_LOG_CSV_BYTES} bytes "
-                           "(quadrig_mj/limits.py)")
-    try:
-        text = raw.decode()
-    except UnicodeDecodeError as e:
-        raise QuadrigError(f"{p} is not a UTF-8 CSV file ({e.reason} at byte {e.start})"
-                           ) from None
+    text = read_text(p, "a CSV log", MAX_LOG_CSV_BYTES, utf8="a UTF-8 CSV file")
     rows = csv.reader(io.StringIO(text))
     header = next(rows, None)
     if not header:

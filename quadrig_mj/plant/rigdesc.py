@@ -43,7 +43,7 @@ import numpy as np
 
 from quadrig_mj.errors import QuadrigError
 from quadrig_mj.limits import MAX_RIG_DESCRIPTION_BYTES
-from quadrig_mj.outputs import open_regular
+from quadrig_mj.outputs import read_text
 from quadrig_mj.plant.params import ROTOR_SPEED
 from quadrig_mj.plant.voltage import VOLTAGE, VoltageRigParams
 from quadrig_mj.resources import MODELS, package_dir
@@ -208,15 +208,9 @@ def read_description(name_or_path: str | os.PathLike[str]) -> RigDescription:
 
 
 def _parse(src: Path) -> dict[str, Any]:
-    with open_regular(src, "a rig description") as f:
-        raw = f.read(MAX_RIG_DESCRIPTION_BYTES + 1)
-    if len(raw) > MAX_RIG_DESCRIPTION_BYTES:
-        raise QuadrigError(f"rig {src} is longer than the limit of {MAX_RIG_DESCRIPTION_BYTES} "
-                           "bytes (quadrig_mj/limits.py)")
+    text = read_text(src, "a rig description", MAX_RIG_DESCRIPTION_BYTES, name=f"rig {src}")
     try:
-        return tomllib.loads(raw.decode())
-    except UnicodeDecodeError as e:
-        raise QuadrigError(f"rig {src} is not UTF-8 ({e.reason} at byte {e.start})") from None
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise QuadrigError(f"rig {src} is not valid TOML: {e}") from None
 
