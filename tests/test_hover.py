@@ -411,3 +411,22 @@ def test_an_unknown_rig_names_the_builtins(tmp_path: Path) -> None:
         load_rig_folder("nowhere")
     folder = _copy_hover(tmp_path)
     assert load_rig_folder(folder / "rig.toml").params.Kf == KF  # the file itself works too
+
+
+def test_an_oversized_or_non_utf8_rig_description_is_one_line(tmp_path) -> None:
+    import shutil
+
+    from quadrig_mj.errors import QuadrigError
+    from quadrig_mj.limits import MAX_RIG_DESCRIPTION_BYTES
+    from quadrig_mj.plant.rigdesc import load_rig_folder
+    from conftest import REPO
+
+    folder = tmp_path / "r"
+    shutil.copytree(REPO / "models" / "hover", folder)
+    (folder / "rig.toml").write_bytes(b"name = \"\xff\"\n")
+    with pytest.raises(QuadrigError, match=r"^rig .*rig\.toml is not UTF-8 \(invalid start byte"):
+        load_rig_folder(folder)
+    (folder / "rig.toml").write_bytes(b"#" * (MAX_RIG_DESCRIPTION_BYTES + 1))
+    with pytest.raises(QuadrigError, match=rf"is longer than the limit of "
+                                           rf"{MAX_RIG_DESCRIPTION_BYTES} bytes"):
+        load_rig_folder(folder)
