@@ -68,3 +68,30 @@ def test_the_cache_is_per_kernel_source(tmp_path: Path) -> None:
     (pkg / "kernels.py").write_text("import numba\n@numba.njit\ndef f(x):\n    return 2 * x\n")
     assert jitcache.fingerprint([pkg]) != before
     assert len(jitcache.fingerprint()) == 16 and jitcache.fingerprint() != before
+
+
+def test_borrow_is_a_view_of_the_same_buffer_in_any_layout() -> None:
+    """``mjc.borrow`` (the whole-run loop's reference-free views) keeps the data pointer,
+    shape and strides: writes through it land in the caller's array, also for a strided
+    (layout 'A') column slice."""
+    import numba
+    import numpy as np
+
+    from quadrig_mj.sim import mjc
+
+    @numba.njit
+    def fill(a, v):  # type: ignore[no-untyped-def]
+        b = mjc.borrow(a)
+        for i in range(b.shape[0]):
+            for j in range(b.shape[1]):
+                b[i, j] = v * (10 * i + j)
+        return b.shape[0], b.shape[1], b.strides[0], b.strides[1]
+
+    base = np.zeros((5, 3, 4))
+    strided = base[:, 1]  # (5, 4), not contiguous
+    assert fill(strided, 1.0) == (5, 4, strided.strides[0], strided.strides[1])
+    assert np.array_equal(base[:, 1], 10 * np.arange(5)[:, None] + np.arange(4))
+    assert not base[:, 0].any() and not base[:, 2].any()
+    c = np.zeros((2, 2))
+    fill(c, 2.0)
+    assert np.array_equal(c, [[0.0, 2.0], [20.0, 22.0]])

@@ -116,7 +116,20 @@ def vec_step(i0: int, i1: int, live: np.ndarray, actions: np.ndarray, a_hover: f
     noise, its histories ``x_out``, ``om_out``, ``cmd_out``, ``sat_out`` (the run's
     verdict is taken from them at the end) and its freeze guard's state ``g_w``,
     ``g_coast``, ``g_same``, ``g_flags`` (with ``has_guard``). The other arguments are the task's, common to
-    every environment (:func:`~quadrig_mj.sim.wholerun.run_one` names them)."""
+    every environment (:func:`~quadrig_mj.sim.wholerun.run_one` names them). The array
+    arguments are rebound to views without a reference (:func:`~quadrig_mj.sim.mjc.borrow`,
+    as :func:`~quadrig_mj.sim.wholerun.run_one` does)."""
+    b = mjc.borrow
+    live, actions, addrs, seed_p, iprop_q = b(live), b(actions), b(addrs), b(seed_p), b(iprop_q)
+    iq, iv, iprop, imotor, iaero, lo, hi = b(iq), b(iv), b(iprop), b(imotor), b(iaero), b(lo), b(hi)
+    angle_noise, rotor_noise, omega0 = b(angle_noise), b(rotor_noise), b(omega0)
+    fault_k, fault_scale, fault_frozen = b(fault_k), b(fault_scale), b(fault_frozen)
+    fault_torque, ref, obs_lo, obs_hi = b(fault_torque), b(ref), b(obs_lo), b(obs_hi)
+    ks, cs, n_sat, prev, rates, sent = b(ks), b(cs), b(n_sat), b(prev), b(rates), b(sent)
+    sent_hist, scale, frozen, x_out, om_out = b(sent_hist), b(scale), b(frozen), b(x_out), b(om_out)
+    cmd_out, sat_out, obs, reward, code = b(cmd_out), b(sat_out), b(obs), b(reward), b(code)
+    gp, gc, g_lo, g_hi, g_w, g_coast = b(gp), b(gc), b(g_lo), b(g_hi), b(g_w), b(g_coast)
+    g_same, g_flags = b(g_same), b(g_flags)
     x, om, xs, oms, w, applied = sample_scratch()
     bad = np.empty(4)
     no_sent = np.empty((1, 4))

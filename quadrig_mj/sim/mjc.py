@@ -73,6 +73,30 @@ def _f64_ptr(typingctx, addr):  # type: ignore[no-untyped-def]
     return sig, codegen
 
 
+@intrinsic
+def borrow(typingctx, arr):  # type: ignore[no-untyped-def]
+    """A view of the array ``arr`` that holds no reference (its meminfo NULL): passing it
+    on to other kernels costs no reference counting. numba increfs every array argument of
+    a call it does not inline, and each incref and decref is an atomic instruction: the
+    whole-run loop's ~80 array arguments per sample cost ~0.7 us of a ~5.5 us physics step
+    (``perf``, issue 16). The caller must keep ``arr`` alive while the view is used and
+    must not let the view escape: bind it only to a kernel's own array arguments, which
+    the Python caller holds for the call."""
+    if not isinstance(arr, types.Array):
+        return None
+
+    def codegen(context, builder, signature, args):  # type: ignore[no-untyped-def]
+        src = context.make_array(arr)(context, builder, value=args[0])
+        out = context.make_array(arr)(context, builder)
+        for name in ("nitems", "itemsize", "data", "shape", "strides"):
+            setattr(out, name, getattr(src, name))
+        out.meminfo = cgutils.get_null_value(out.meminfo.type)
+        out.parent = cgutils.get_null_value(out.parent.type)
+        return out._getvalue()
+
+    return arr(arr), codegen
+
+
 @numba.njit(cache=True)
 def f64_vector(addr: int, n: int):  # type: ignore[no-untyped-def]
     """The ``n`` float64 values at address ``addr`` as an array (a view: the caller keeps

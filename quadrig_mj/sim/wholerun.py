@@ -407,7 +407,23 @@ def run_one(m_addr: int, d_addr: int, time: np.ndarray, qpos: np.ndarray, qvel: 
     ``frame_body``), the table :class:`~quadrig_mj.sim.faults.FaultPlan` gives. Returns the
     :func:`~quadrig_mj.sim.kernels.classify_row` code that ended the run, the control steps
     run and the consecutive cut commands at the end (a bad command is copied into
-    ``bad_w``)."""
+    ``bad_w``).
+
+    Every array argument is first rebound to a view that holds no reference
+    (:func:`~quadrig_mj.sim.mjc.borrow`; the Python caller holds the arrays for the call),
+    so that the per-sample calls below pass them without atomic reference counting."""
+    b = mjc.borrow
+    time, qpos, qvel, ctrl, iq, iv = b(time), b(qpos), b(qvel), b(ctrl), b(iq), b(iv)
+    iprop, imotor, iaero, lo, hi, ref = b(iprop), b(imotor), b(iaero), b(lo), b(hi), b(ref)
+    prev, rates, angle_noise, rotor_noise = b(prev), b(rates), b(angle_noise), b(rotor_noise)
+    sent_hist, omega0, fault_k, fault_scale = b(sent_hist), b(omega0), b(fault_k), b(fault_scale)
+    fault_frozen, fault_torque, xfrc = b(fault_frozen), b(fault_torque), b(xfrc)
+    K, T, M1, M2, fp, state, S1, S2 = b(K), b(T), b(M1), b(M2), b(fp), b(state), b(S1), b(S2)
+    x_out, om_out, cmd_out, sat_out = b(x_out), b(om_out), b(cmd_out), b(sat_out)
+    info_out, xs_out, oms_out, sent_out = b(info_out), b(xs_out), b(oms_out), b(sent_out)
+    bad_w, seed_p, iprop_q, gp, gc, g_lo = b(bad_w), b(seed_p), b(iprop_q), b(gp), b(gc), b(g_lo)
+    g_hi, g_w, g_coast, g_same = b(g_hi), b(g_w), b(g_coast), b(g_same)
+    g_flags, g_hist = b(g_flags), b(g_hist)
     x, om, xs, oms, w, applied = sample_scratch()
     e = np.empty(6)
     r = np.zeros(6)
