@@ -295,7 +295,8 @@ def sample_in(k: int, period_s: float, qpos: np.ndarray, qvel: np.ndarray, iq: n
         oms[:] = om
     else:
         hardware.sense_row(x, om, sent, frozen, has_frozen, prev, rates,
-                           angle_noise[k + 1], has_angle_noise, q, alpha, estimated,
+                           angle_noise[k + 1 if has_angle_noise else 0], has_angle_noise,
+                           q, alpha, estimated,
                            rotor_noise[k if has_rotor_noise else 0], has_rotor_noise,
                            commanded, period_s, xs, oms)
         if has_guard:
@@ -371,7 +372,8 @@ def sample_out(k: int, w: np.ndarray, cut: bool, m_addr: int, d_addr: int,
 
 
 @numba.njit(cache=True, nogil=True)
-def run_one(m_addr: int, d_addr: int, time: np.ndarray, qpos: np.ndarray, qvel: np.ndarray,
+def run_one(i: int, m_addr: int, d_addr: int, time: np.ndarray, qpos: np.ndarray,
+            qvel: np.ndarray,
             ctrl: np.ndarray, iq: np.ndarray, iv: np.ndarray, iprop: np.ndarray,
             imotor: np.ndarray, iaero: np.ndarray, substeps: int, period_s: float,
             n_steps: int, eps_t: float, lo: np.ndarray, hi: np.ndarray, hold: bool,
@@ -392,7 +394,7 @@ def run_one(m_addr: int, d_addr: int, time: np.ndarray, qpos: np.ndarray, qvel: 
             g_lo: np.ndarray, g_hi: np.ndarray, g_w: np.ndarray, g_coast: np.ndarray,
             g_same: np.ndarray, g_flags: np.ndarray,
             g_hist: np.ndarray) -> tuple[int, int, float]:
-    """One run from sample 0 to its end on the ``MjData`` at ``d_addr`` (``qpos``, ``qvel``,
+    """Run ``i`` of a loop from sample 0 to its end on the ``MjData`` at ``d_addr`` (``qpos``, ``qvel``,
     ``ctrl``: its arrays; ``time`` (1,) its clock) -- with ``seed``, on the seed-equations
     plant's arrays instead (parameters ``seed_p``, physics step ``h``) -- in the per-sample
     loop's order: :func:`sample_in` (faults, state,
@@ -407,7 +409,12 @@ def run_one(m_addr: int, d_addr: int, time: np.ndarray, qpos: np.ndarray, qvel: 
     ``frame_body``), the table :class:`~quadrig_mj.sim.faults.FaultPlan` gives. Returns the
     :func:`~quadrig_mj.sim.kernels.classify_row` code that ended the run, the control steps
     run and the consecutive cut commands at the end (a bad command is copied into
-    ``bad_w``).
+    ``bad_w``). The histories, the reference ``ref`` and the noise ``angle_noise``,
+    ``rotor_noise`` are the whole loop's arrays with the runs on their second axis (or a
+    placeholder of one row per run where there is none), of which the kernel takes column
+    ``i``: so that the kernel has one signature, compiled once, for a single run and for a
+    batch (a single run's column is contiguous, a batch's is not; numba compiles each
+    layout anew, and each compilation of this kernel takes seconds).
 
     Every array argument is first rebound to a view that holds no reference
     (:func:`~quadrig_mj.sim.mjc.borrow`; the Python caller holds the arrays for the call),
@@ -424,6 +431,9 @@ def run_one(m_addr: int, d_addr: int, time: np.ndarray, qpos: np.ndarray, qvel: 
     bad_w, seed_p, iprop_q, gp, gc, g_lo = b(bad_w), b(seed_p), b(iprop_q), b(gp), b(gc), b(g_lo)
     g_hi, g_w, g_coast, g_same = b(g_hi), b(g_w), b(g_coast), b(g_same)
     g_flags, g_hist = b(g_flags), b(g_hist)
+    x_out, om_out, cmd_out, sat_out = x_out[:, i], om_out[:, i], cmd_out[:, i], sat_out[:, i]
+    xs_out, oms_out, sent_out = xs_out[:, i], oms_out[:, i], sent_out[:, i]
+    ref, angle_noise, rotor_noise = ref[:, i], angle_noise[:, i], rotor_noise[:, i]
     x, om, xs, oms, w, applied = sample_scratch()
     e = np.empty(6)
     r = np.zeros(6)
@@ -565,14 +575,19 @@ def run_compiled(loop: Any, controllers: Sequence[Any], nthread: int = 1) -> Non
     N = loop.x.shape[0] - 1
     infos: list[dict[str, np.ndarray]] = []
     use_ref = loop.ref is not None
-    ref0 = np.zeros((1, 6))
+    n = loop.n
+    # one-row placeholders per run where there is nothing (run_one takes column i)
+    ref = loop.ref if use_ref else np.zeros((1, n, 6))
 
     sens, act = loop.sensors, loop.actuators
     full = loop.keep_full
     table = fault_table(loop)
     # with a dropout the sensors always run (an ideal rate keeps its last value)
     ideal = bool(sens.ideal) and loop.faults.frozen is None
-    z4, z6 = np.zeros((1, 4)), np.zeros((1, 6))
+    z4 = np.zeros((1, 4))
+    z4n, z6n = np.zeros((1, n, 4)), np.zeros((1, n, 6))
+    an = sens.angle_noise if sens.angle_noise is not None else np.zeros((1, n, 3))
+    rn = sens.rotor_noise if sens.rotor_noise is not None else z4n
     g_hist: list[np.ndarray | None] = [None] * loop.n
 
     def one(i: int) -> tuple[int, int, float, np.ndarray]:
@@ -591,14 +606,12 @@ def run_compiled(loop: Any, controllers: Sequence[Any], nthread: int = 1) -> Non
         info = np.full((N, len(p.info)), np.nan)
         infos[i] = {name: info[:, j] for j, name in enumerate(p.info)}
         bad = np.zeros(4)
-        an = sens.angle_noise[:, i] if sens.angle_noise is not None else np.zeros((N + 1, 3))
-        rn = sens.rotor_noise[:, i] if sens.rotor_noise is not None else z4
         code, n_done, n_sat = run_one(
-            m_addr, d_addr, time, qpos, qvel, ctrl, loop.iq, loop.iv,
+            i, m_addr, d_addr, time, qpos, qvel, ctrl, loop.iq, loop.iv,
             loop.iprop, loop.imotor, loop.iaero, loop.substeps, loop.period_s,
             int(loop.n_steps[i]), loop.eps_t, loop.lo[i], loop.hi[i], bool(loop.hold[i]),
             float(loop.sat_limit[i]), float(loop.ff[i, 0]),
-            loop.ref[:, i] if use_ref else ref0, use_ref,
+            ref, use_ref,
             ideal, sens._angles[i].copy(), sens._rates[i].copy(),
             float(sens.q[i]), float(sens.alpha[i]), bool(sens.estimated[i]),
             bool(sens.commanded[i]), an, sens.angle_noise is not None, rn,
@@ -608,10 +621,9 @@ def run_compiled(loop: Any, controllers: Sequence[Any], nthread: int = 1) -> Non
             act.omega_initial[i].copy(), *table[i][:4], loop.faults.frozen is not None,
             xfrc, int(loop.frame_body),
             p.kind, p.K, p.T, p.M1, p.M2, p.fp, p.state.copy(), p.S1.copy(), p.S2.copy(),
-            loop.x[:, i], loop.omega[:, i],
-            loop.omega_cmd[:, i], loop.saturated[:, i], info, full,
-            loop.x_sensed[:, i] if full else z6, loop.omega_sensed[:, i] if full else z4,
-            loop.omega_out[:, i] if full else z4, bad, seed, sp, iprop_q, h, *guard)
+            loop.x, loop.omega, loop.omega_cmd, loop.saturated, info, full,
+            loop.x_sensed if full else z6n, loop.omega_sensed if full else z4n,
+            loop.omega_out if full else z4n, bad, seed, sp, iprop_q, h, *guard)
         return code, n_done, n_sat, bad
 
     infos = [{} for _ in range(loop.n)]
