@@ -68,7 +68,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "zero failures (writes ./robust.toml unless --out)")
     p.add_argument("--generations", type=int, default=None, metavar="G",
                    help="robust: safety cap on CMA-ES generations (default 200); the search "
-                   "stops on CMA-ES's own criterion (tolfun 1e-3 on the score, tolx 1e-4, "
+                   "stops on CMA-ES's own criterion (tolfun 1e-2 on the score, tolx 1e-3, "
                    "flat fitness, stagnation; docs/robust-tuning.md), and says so if the "
                    "cap ended it instead; 0: evaluate the start alone")
     p.add_argument("--popsize", type=int, default=None, metavar="P",

@@ -265,20 +265,22 @@ def evaluate_configs(controller: str, configs: Sequence[Mapping[str, Any]],
 #: CMA-ES's own stopping criteria (``es.stop()``; the search runs until one is met):
 #: ``tolfun`` -- the scores of the last generation and the best scores of the recent
 #: ones (cma's history, 10 + 30 dim / popsize generations) all lie within this many
-#: rad^2 s^2 (the p90 ITSE is 1-4 rad^2 s^2, so 1e-3 is 0.03-0.1 % of it, far below
-#: what a goal can tell apart; with a failure in the generation its range is >= 1e6, so
-#: this stops only among feasible candidates);
-#: ``tolx`` -- every coordinate's step below this in unit-cube coordinates (1e-4 of a
-#: log range of 2-4 decades is a 0.05-0.1 % change of a gain: the 4-significant-digit
-#: rounding's resolution);
+#: rad^2 s^2 (the p90 ITSE of the design sets is 0.8-6 rad^2 s^2, so 1e-2 is 0.2-1.2 % of
+#: it, below what a goal can tell apart: the goals are failures and a 0.01 rad bound;
+#: with a failure in the generation its range is >= 1e6, so this stops only among
+#: feasible candidates);
+#: ``tolx`` -- every coordinate's step below this in unit-cube coordinates (1e-3 of a
+#: log range of 2-4 decades is a 0.5-1 % change of a gain);
 #: ``tolflatfitness`` -- this many generations in a row whose candidates all score the
 #: same (once the steps are below the rounding, candidates round to one configuration);
 #: ``tolstagnation`` (cma's default) -- no improvement of the median over many
 #: generations. Any other cma criterion (``tolconditioncov``, ``tolfacupx``, ...) counts
 #: too. ``generations`` is only a safety cap: a search it ends is reported as stopped by
-#: the cap (``generation-cap``), not as converged.
-TOLFUN = 1e-3
-TOLX = 1e-4
+#: the cap (``generation-cap``), not as converged. (The second round used 1e-3 and 1e-4:
+#: measured, sliding mode's step fell by e only every ~20 generations of 30 s, so 1e-4
+#: needed some 100+ generations per controller, 1-3 h each on 2 cores; issue 16.)
+TOLFUN = 1e-2
+TOLX = 1e-3
 TOLFLATFITNESS = 3
 #: The safety cap on generations (``quadrig tune --generations`` changes it).
 GENERATION_CAP = 200
@@ -345,9 +347,11 @@ class RobustSettings:
 #: the search does not depend on the file it rewrites, with a smaller first step (a local
 #: refinement), and their design sets add the starts on the realistic rig that the goals
 #: or a trial failed on: sliding mode's (0.68, -0.68, 1.5), 0.0109 rad off at 30 s, and
-#: its next worst (0.0, 0.68, -1.5), 0.0088 rad; for feedback linearization two corners
-#: next to the yaw stops (it ended 0.0113 rad off from a start near a stop).
-SMC_REALISTIC_STARTS = ((0.68, -0.68, 1.5), (0.0, 0.68, -1.5))
+#: its next worst (0.0, 0.68, -1.5), 0.0088 rad, and the one the 1,000-plant goals failed
+#: on with the second round's gains, (0.0, -0.68, -1.5), 0.0122 rad off at 30 s; for
+#: feedback linearization two corners next to the yaw stops (it ended 0.0113 rad off from
+#: a start near a stop).
+SMC_REALISTIC_STARTS = ((0.68, -0.68, 1.5), (0.0, 0.68, -1.5), (0.0, -0.68, -1.5))
 FL_REALISTIC_STARTS = ((0.68, 0.68, 3.0), (0.68, -0.68, -3.0))
 DEFAULT_ROBUST_SETTINGS: dict[str, RobustSettings] = {
     # LQR's robust weights (and LQI), checked on gain scheduling's own design and
