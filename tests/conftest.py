@@ -30,6 +30,30 @@ def pytest_configure(config: pytest.Config) -> None:
 
     _HYPOTHESIS_HOME = tempfile.mkdtemp(prefix="quadrig-tests-hypothesis-")
     set_hypothesis_home_dir(_HYPOTHESIS_HOME)
+    _warm_kernels(config)
+
+
+def _warm_kernels(config: pytest.Config) -> None:
+    """With xdist workers (``-n``), compile the kernels once before they start: the
+    whole-run kernel and the per-sample ones in two processes at once (``warm_kernels.py``),
+    instead of every worker compiling all of them (on a cold cache that was ~80 s of CPU
+    per worker). Nothing to do in a worker, without ``-n``, or when the cache is warm
+    (then both load in ~2 s); a failed warm-up only leaves the compiling to the workers."""
+    import subprocess
+    import sys
+
+    n = config.getoption("numprocesses", default=None)
+    if hasattr(config, "workerinput") or not n or n == "0":
+        return
+    script = Path(__file__).with_name("warm_kernels.py")
+    procs = [subprocess.Popen([sys.executable, str(script), part], stdout=subprocess.DEVNULL,
+                              stderr=subprocess.DEVNULL) for part in ("loop", "rows")]
+    for p in procs:
+        try:
+            p.wait(timeout=600)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
 
 
 #: What quadrig (and MuJoCo) write into the current directory by default.
