@@ -403,6 +403,15 @@ def _pool(workers: int) -> Any:
         # controllers (an explicit setting by the user wins).
         for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
             os.environ.setdefault(var, "1")
+        # The resource tracker (a process the pool starts, which inherits this
+        # environment) unlinks the semaphores of a pool that a signal ended while it
+        # started, and warns about each as "leaked" on stderr after quadrig's own last
+        # line ("quadrig: interrupted"); that cleanup is by design, so the warning is not
+        # shown.
+        quiet = "ignore:resource_tracker:UserWarning"
+        if quiet not in os.environ.get("PYTHONWARNINGS", ""):
+            os.environ["PYTHONWARNINGS"] = ",".join(
+                w for w in (os.environ.get("PYTHONWARNINGS", ""), quiet) if w)
         ctx = mp.get_context(method)
         if method == "forkserver":
             ctx.set_forkserver_preload(["quadrig_mj.studies.engine"])
