@@ -43,7 +43,7 @@ def _warm_kernels(config: pytest.Config) -> None:
     import sys
 
     n = config.getoption("numprocesses", default=None)
-    if hasattr(config, "workerinput") or not n or n == "0":
+    if hasattr(config, "workerinput") or not n:
         return
     script = Path(__file__).with_name("warm_kernels.py")
     procs = [subprocess.Popen([sys.executable, str(script), part], stdout=subprocess.DEVNULL,

@@ -573,9 +573,9 @@ def run_compiled(loop: Any, controllers: Sequence[Any], nthread: int = 1) -> Non
             packs[id(c)] = KINDS[type(c)](c)
     seed = loop.scenarios[0].plant_model == SEED_EQUATIONS  # SeedEngine: its own arrays
     N = loop.x.shape[0] - 1
-    infos: list[dict[str, np.ndarray]] = []
-    use_ref = loop.ref is not None
     n = loop.n
+    infos: list[dict[str, np.ndarray]] = [{} for _ in range(n)]
+    use_ref = loop.ref is not None
     # one-row placeholders per run where there is nothing (run_one takes column i)
     ref = loop.ref if use_ref else np.zeros((1, n, 6))
 
@@ -588,7 +588,7 @@ def run_compiled(loop: Any, controllers: Sequence[Any], nthread: int = 1) -> Non
     z4n, z6n = np.zeros((1, n, 4)), np.zeros((1, n, 6))
     an = sens.angle_noise if sens.angle_noise is not None else np.zeros((1, n, 3))
     rn = sens.rotor_noise if sens.rotor_noise is not None else z4n
-    g_hist: list[np.ndarray | None] = [None] * loop.n
+    g_hist: list[np.ndarray | None] = [None] * n
 
     def one(i: int) -> tuple[int, int, float, np.ndarray]:
         p = packs[id(controllers[i])]
@@ -626,9 +626,8 @@ def run_compiled(loop: Any, controllers: Sequence[Any], nthread: int = 1) -> Non
             loop.omega_out if full else z4n, bad, seed, sp, iprop_q, h, *guard)
         return code, n_done, n_sat, bad
 
-    infos = [{} for _ in range(loop.n)]
-    ids = range(loop.n)
-    if nthread > 1 and loop.n > 1:
+    ids = range(n)
+    if nthread > 1 and n > 1:
         with ThreadPoolExecutor(max_workers=nthread) as pool:
             outs = list(pool.map(one, ids))
     else:
